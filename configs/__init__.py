@@ -1,0 +1,1 @@
+"""Hydra configs of rewardpipe's commands (one YAML per command, its schema in pipeline.config)."""

@@ -1,0 +1,163 @@
+"""``rewardpipe``: one entry point, a sub-command per job, Hydra configs in ``configs/``.
+
+Usage::
+
+    rewardpipe collect task=drawer-open-v3 policy_mix.expert=10
+    rewardpipe collect -m seed=0,1,2          # Hydra multirun: a sweep over seeds
+
+Every combination of overrides is composed and checked before the first job starts, so a
+key that does not exist, a value of the wrong type or range, or an unknown task is one
+line on stderr and exit code 2, with no traceback and no work done.
+"""
+from __future__ import annotations
+
+import difflib
+import functools
+import itertools
+import logging
+import sys
+from collections.abc import Callable, Sequence
+
+from hydra import compose, initialize_config_module
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from omegaconf import DictConfig, OmegaConf
+
+from pipeline.config import SCHEMAS, register_schemas, to_config
+
+__all__ = ["main", "COMMANDS"]
+
+CONFIG_MODULE = "configs"
+HYDRA_FLAGS = {"-m", "--multirun"}
+
+
+class ConfigError(ValueError):
+    """A bad command line: reported in one line before any work starts."""
+
+
+def _run_collect(cfg) -> None:
+    from pipeline.data import collect_episodes
+
+    dataset = collect_episodes(
+        cfg.out, cfg.task, dict(cfg.policy_mix), cfg.seed, cfg.num_envs, cfg.num_workers,
+        cfg.goal_index, cfg.action_noise_std, cfg.epsilon, cfg.max_episode_steps, cfg.progress,
+    )
+    episodes = dataset.episodes()
+    success = episodes["next", "success"].amax(dim=(1, 2)).mean().item()
+    print(f"wrote {dataset.num_episodes} episodes of {cfg.task} to {dataset.root} (success rate {success:.2f})")
+
+
+#: sub-command -> the job it runs on its checked config.
+COMMANDS: dict[str, Callable] = {"collect": _run_collect}
+
+
+def _sweep_combinations(overrides: Sequence[str]) -> list[list[str]]:
+    """Expand Hydra sweep overrides (``seed=0,1,2``, ``range(3)``) into plain override lists."""
+    choices = []
+    for override in OverridesParser.create().parse_overrides(list(overrides)):
+        if override.is_hydra_override():
+            continue
+        key = override.get_key_element()
+        values = list(override.sweep_string_iterator()) if override.is_sweep_override() else [override.get_value_element_as_str()]
+        choices.append([f"{key}={value}" for value in values])
+    return [list(combination) for combination in itertools.product(*choices)]
+
+
+def _known_keys(cfg: DictConfig, prefix: str = "") -> list[str]:
+    keys = []
+    for key, value in cfg.items():
+        path = f"{prefix}{key}"
+        keys.append(path)
+        if isinstance(value, DictConfig):
+            keys.extend(_known_keys(value, f"{path}."))
+    return keys
+
+
+def _check_keys_exist(command: str, overrides: Sequence[str], base: DictConfig) -> None:
+    known = [key for key in _known_keys(base) if not key.startswith("hydra")]
+    for override in OverridesParser.create().parse_overrides(list(overrides)):
+        if override.is_hydra_override() or override.is_add() or override.is_force_add():
+            continue
+        key = override.key_or_group
+        if key not in known:
+            close = difflib.get_close_matches(key, known, n=3)
+            hint = f"did you mean {', '.join(close)}?" if close else f"known keys: {', '.join(k for k in known if '.' not in k)}"
+            raise ConfigError(f"unknown config key {key!r} for 'rewardpipe {command}'; {hint}")
+
+
+def _first_line(error: BaseException) -> str:
+    cause = error.__cause__ or error
+    message = str(cause).strip().splitlines()
+    return message[0] if message else type(cause).__name__
+
+
+def check_command_line(command: str, overrides: Sequence[str]) -> list:
+    """Compose and check the config of every sweep combination; raise :class:`ConfigError`."""
+    register_schemas()
+    checked = []
+    with initialize_config_module(config_module=CONFIG_MODULE, version_base="1.3"):
+        plain = [o for o in overrides if o not in HYDRA_FLAGS]
+        try:
+            base = compose(config_name=command)
+            _check_keys_exist(command, plain, base)
+            combinations = _sweep_combinations(plain)
+        except ConfigError:
+            raise
+        except Exception as error:
+            raise ConfigError(f"bad override: {_first_line(error)}") from None
+        for combination in combinations:
+            try:
+                cfg = compose(config_name=command, overrides=combination)
+            except Exception as error:
+                raise ConfigError(f"bad value in {' '.join(combination) or 'the defaults'}: {_first_line(error)}") from None
+            try:
+                checked.append(to_config(command, cfg))
+            except Exception as error:
+                raise ConfigError(_first_line(error)) from None
+    return checked
+
+
+def _job(command: str, cfg: DictConfig) -> None:
+    try:
+        COMMANDS[command](to_config(command, cfg))
+    except ValueError as error:  # bad input found while running (e.g. a dataset of other settings)
+        print(f"rewardpipe {command}: error: {_first_line(error)}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def _run_with_hydra(command: str, overrides: Sequence[str]) -> None:
+    import hydra
+
+    entry = hydra.main(config_path=f"pkg://{CONFIG_MODULE}", config_name=command, version_base="1.3")(
+        functools.partial(_job, command)
+    )
+    sys.argv = [f"rewardpipe-{command}", *overrides]
+    entry()
+
+
+def _usage() -> str:
+    return f"usage: rewardpipe {{{','.join(COMMANDS)}}} [key=value ...] [-m]   (configs: configs/<command>.yaml)"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0
+    command, overrides = argv[0], argv[1:]
+    if command not in COMMANDS:
+        close = difflib.get_close_matches(command, list(COMMANDS), n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        print(f"rewardpipe: error: unknown command {command!r}; {hint}commands: {', '.join(COMMANDS)}", file=sys.stderr)
+        return 2
+    try:
+        check_command_line(command, overrides)
+    except ConfigError as error:
+        print(f"rewardpipe {command}: error: {error}", file=sys.stderr)
+        return 2
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    _run_with_hydra(command, overrides)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

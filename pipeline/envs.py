@@ -1,0 +1,288 @@
+"""Meta-World v3 tasks as TorchRL environments.
+
+Every task of the benchmark is reachable by name. :func:`make_gym_env` builds the
+plain gymnasium env (one task, its 50 goal variations as in MT1); :func:`make_env`
+and :func:`make_batched_env` wrap it for TorchRL with the fixes Meta-World needs:
+
+- observations are float64 and the goal (``obs[36:39]``) is declared bounded to
+  ``[0, 0]`` while it is not: the spec is rebuilt from the task's real bounds and the
+  observation cast to float32;
+- ``success`` lives in the info dict as a Python float: :class:`MetaWorldInfoReader`
+  reads it, and the goal variation index, with float32 / int64 specs;
+- episodes end only by truncation at ``max_episode_steps``: ``truncated`` is set,
+  ``terminated`` never is, so value targets must bootstrap at the end of an episode.
+"""
+from __future__ import annotations
+
+import difflib
+import functools
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import metaworld
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import (
+    Compose,
+    DoubleToFloat,
+    GymWrapper,
+    InitTracker,
+    ParallelEnv,
+    RewardSum,
+    StepCounter,
+    TransformedEnv,
+)
+from torchrl.envs.gym_like import BaseInfoDictReader
+
+__all__ = [
+    "TASKS",
+    "NUM_GOALS",
+    "MAX_EPISODE_STEPS",
+    "check_task",
+    "GoalVariation",
+    "MetaWorldInfoReader",
+    "make_gym_env",
+    "make_env",
+    "make_batched_env",
+    "goal_positions",
+]
+
+TASKS: tuple[str, ...] = tuple(sorted(metaworld.ALL_V3_ENVIRONMENTS))
+NUM_GOALS = 50  # goal variations per task in MT1
+MAX_EPISODE_STEPS = 500
+OBS_DIM, ACTION_DIM = 39, 4
+GOAL_SLICE = slice(36, 39)
+
+
+def check_task(task: str) -> str:
+    """Return ``task`` if it is a Meta-World v3 task, else raise a one-line ``ValueError``.
+
+    Examples:
+        >>> check_task("drawer-open-v3")
+        'drawer-open-v3'
+        >>> check_task("drawer-opn-v3")
+        Traceback (most recent call last):
+        ...
+        ValueError: unknown task 'drawer-opn-v3'; close matches: drawer-open-v3, drawer-close-v3 (all 50 v3 tasks: pipeline.envs.TASKS)
+    """
+    if task in TASKS:
+        return task
+    close = difflib.get_close_matches(str(task), TASKS, n=3, cutoff=0.6)
+    hint = f"close matches: {', '.join(close)}" if close else "no close match"
+    raise ValueError(f"unknown task {task!r}; {hint} (all {len(TASKS)} v3 tasks: pipeline.envs.TASKS)")
+
+
+def _check_goal_index(goal_index: int | None) -> int | None:
+    if goal_index is not None and not 0 <= int(goal_index) < NUM_GOALS:
+        raise ValueError(f"goal_index must be in [0, {NUM_GOALS}) or None, got {goal_index}")
+    return goal_index
+
+
+class GoalVariation(gym.Wrapper):
+    """Sets one of the task's MT1 goal variations at every reset and reports its index.
+
+    With ``goal_index=None`` a variation is drawn per reset from a generator seeded by
+    ``reset(seed=...)`` (MT1's behaviour); with an int the goal is fixed. The index is
+    written to ``info["goal_index"]`` at reset and at every step.
+    """
+
+    def __init__(self, env: gym.Env, tasks: Sequence[Any], goal_index: int | None = None):
+        super().__init__(env)
+        self.tasks = list(tasks)
+        self.fixed_goal = _check_goal_index(goal_index)
+        self.goal_index = 0 if goal_index is None else goal_index
+        self._rng = np.random.default_rng(0)
+        self.unwrapped.set_task(self.tasks[self.goal_index])
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            self.unwrapped.seed(seed)
+        if self.fixed_goal is None:
+            self.goal_index = int(self._rng.integers(len(self.tasks)))
+        self.unwrapped.set_task(self.tasks[self.goal_index])
+        obs, info = self.env.reset()
+        info["goal_index"] = self.goal_index
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info["goal_index"] = self.goal_index
+        return obs, reward, terminated, truncated, info
+
+
+@functools.lru_cache(maxsize=64)
+def _goal_variations(task: str, seed: int) -> tuple:
+    """MT1's 50 goal variations of ``task`` for ``seed`` (cached: building them takes ~0.8 s)."""
+    return tuple(metaworld.MT1(task, seed=seed).train_tasks)
+
+
+def make_gym_env(
+    task: str,
+    seed: int = 0,
+    goal_index: int | None = None,
+    max_episode_steps: int = MAX_EPISODE_STEPS,
+    render_mode: str | None = None,
+) -> gym.Env:
+    """A plain gymnasium env for one Meta-World task: ``TimeLimit`` and :class:`GoalVariation`.
+
+    ``seed`` picks the 50 goal variations (as ``metaworld.MT1(task, seed)`` does) and seeds
+    the env; the same seed gives the same goals and the same first observation.
+    """
+    check_task(task)
+    env = metaworld.ALL_V3_ENVIRONMENTS[task](render_mode=render_mode)
+    env.seed(seed)
+    env = gym.wrappers.TimeLimit(env, max_episode_steps)
+    env = GoalVariation(env, _goal_variations(task, seed), goal_index)
+    env.reset(seed=seed)
+    return env
+
+
+class MetaWorldInfoReader(BaseInfoDictReader):
+    """Reads ``success`` (float32) and ``goal_index`` (int64) from Meta-World's info dict.
+
+    Works for a single env (Python floats) and a vector env (arrays); missing values
+    (Meta-World's reset info has no ``success``) read as zeros.
+    """
+
+    def __init__(self, batch_size: Sequence[int] = ()):
+        self.batch_size = torch.Size(batch_size)
+        self._info_spec = Composite(
+            success=Unbounded((*self.batch_size, 1), dtype=torch.float32),
+            goal_index=Unbounded((*self.batch_size, 1), dtype=torch.int64),
+            shape=self.batch_size,
+        )
+
+    def __call__(self, info_dict: dict[str, Any], tensordict: TensorDictBase) -> TensorDictBase:
+        for key, dtype in (("success", torch.float32), ("goal_index", torch.int64)):
+            value = info_dict.get(key)
+            if value is None:
+                tensor = torch.zeros((*self.batch_size, 1), dtype=dtype)
+            else:
+                tensor = torch.as_tensor(np.asarray(value), dtype=dtype).reshape(*self.batch_size, 1)
+            tensordict.set(key, tensor)
+        return tensordict
+
+    @property
+    def info_spec(self) -> Composite:
+        return self._info_spec
+
+
+def _observation_bounds(gym_env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
+    """The task's true observation bounds, goal included (the declared space has [0, 0])."""
+    space = gym_env.unwrapped.sawyer_observation_space
+    low, high = space.low.copy(), space.high.copy()
+    goal = gym_env.unwrapped.goal_space
+    low[GOAL_SLICE], high[GOAL_SLICE] = goal.low, goal.high
+    return low, high
+
+
+def _wrap(gym_env: gym.Env, batch_size: Sequence[int], bounds_from: gym.Env) -> GymWrapper:
+    env = GymWrapper(gym_env)
+    env.set_info_dict_reader(MetaWorldInfoReader(batch_size))
+    low, high = _observation_bounds(bounds_from)
+    shape = (*batch_size, OBS_DIM)
+    spec = env.observation_spec.clone()
+    spec["observation"] = Bounded(
+        low=torch.as_tensor(low, dtype=torch.float64).expand(shape).clone(),
+        high=torch.as_tensor(high, dtype=torch.float64).expand(shape).clone(),
+        shape=shape,
+        dtype=torch.float64,
+    )
+    env.observation_spec = spec
+    return env
+
+
+def _standard_transforms() -> Compose:
+    """float32 observations, ``is_init``, ``step_count``, and the episode's env return."""
+    return Compose(
+        DoubleToFloat(),
+        InitTracker(),
+        StepCounter(),
+        RewardSum(in_keys=["reward"], out_keys=["episode_reward"]),
+    )
+
+
+def make_env(
+    task: str,
+    seed: int = 0,
+    goal_index: int | None = None,
+    max_episode_steps: int = MAX_EPISODE_STEPS,
+    render_mode: str | None = None,
+) -> TransformedEnv:
+    """One Meta-World task as a TorchRL env that passes ``check_env_specs``.
+
+    Examples:
+        >>> env = make_env("drawer-open-v3", seed=0)
+        >>> td = env.rollout(3)
+        >>> td["observation"].dtype, td["next", "success"].shape, td["next", "step_count"][-1].item()
+        (torch.float32, torch.Size([3, 1]), 3)
+    """
+    gym_env = make_gym_env(task, seed, goal_index, max_episode_steps, render_mode)
+    env = TransformedEnv(_wrap(gym_env, (), gym_env), _standard_transforms())
+    env.set_seed(seed)
+    return env
+
+
+def _vector_env(task: str, num_envs: int, seed: int, goal_index: int | None, max_episode_steps: int) -> GymWrapper:
+    # All sub-envs share the goal variations of ``seed``; the vector env's reset(seed)
+    # seeds sub-env i with seed + i, so each draws its own sequence of goals.
+    fns = [lambda: make_gym_env(task, seed, goal_index, max_episode_steps)] * num_envs
+    vector = gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+    return _wrap(vector, (num_envs,), vector.envs[0])
+
+
+def make_batched_env(
+    task: str,
+    num_envs: int = 8,
+    seed: int = 0,
+    goal_index: int | None = None,
+    num_workers: int = 1,
+    max_episode_steps: int = MAX_EPISODE_STEPS,
+) -> TransformedEnv:
+    """``num_envs`` copies of a task stepped as one batch; ``num_workers > 1`` spreads them over processes.
+
+    In one process the envs are a gymnasium ``SyncVectorEnv`` with autoreset disabled
+    (TorchRL resets finished envs itself); with workers it is a ``ParallelEnv`` of such
+    vector envs, batch shape ``[num_workers, num_envs // num_workers]``.
+    Learned-reward transforms belong on top of the result, not inside the workers.
+    """
+    check_task(task)
+    _check_goal_index(goal_index)
+    if num_envs < 1:
+        raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+    if num_workers < 1 or num_envs % num_workers:
+        raise ValueError(f"num_workers must be >= 1 and divide num_envs={num_envs}, got {num_workers}")
+    per_worker = num_envs // num_workers
+    if num_workers == 1:
+        base = _vector_env(task, num_envs, seed, goal_index, max_episode_steps)
+    else:
+        base = ParallelEnv(
+            num_workers,
+            functools.partial(_vector_env, task, per_worker, seed, goal_index, max_episode_steps),
+            mp_start_method="spawn",
+        )
+    env = TransformedEnv(base, _standard_transforms())
+    env.set_seed(seed)
+    return env
+
+
+@functools.lru_cache(maxsize=64)
+def _goal_positions(task: str, seed: int) -> np.ndarray:
+    env = make_gym_env(task, seed)
+    positions = []
+    for index in range(NUM_GOALS):
+        env.fixed_goal = env.goal_index = index
+        obs, _ = env.reset()
+        positions.append(obs[GOAL_SLICE].copy())
+    positions = np.stack(positions)
+    positions.flags.writeable = False
+    return positions
+
+
+def goal_positions(task: str, seed: int = 0) -> np.ndarray:
+    """The ``[NUM_GOALS, 3]`` goal positions of a task's variations for ``seed`` (read-only, cached)."""
+    return _goal_positions(check_task(task), seed)

@@ -1,0 +1,54 @@
+"""A working-memory reading of the planner: recall the nearest demonstrated moments."""
+from __future__ import annotations
+
+import torch
+
+from pipeline.planners.base import DemoPlanner, check_positive_int
+
+__all__ = ["Retrieval"]
+
+
+class Retrieval(DemoPlanner):
+    """Average of what followed the ``num_neighbours`` nearest demonstrated moments.
+
+    Unlike :class:`~pipeline.planners.MeanPath`, which takes one moment from every demo,
+    this searches all ``N * T`` demo windows at once (normalised space, see
+    :class:`~pipeline.planners.base.DemoPlanner`) and keeps the nearest ones wherever they
+    are, so demos that never came near the agent's state do not pull the average. The
+    successors of each neighbour are clamped at its demo's last state.
+
+    Args:
+        demos (torch.Tensor): ``[N, T, D]`` demonstration states.
+        horizon (int, optional): ``k``, in ``[1, T)``. Defaults to 1.
+        history_length (int, optional): ``H`` states matched. Defaults to 1.
+        num_neighbours (int, optional): moments averaged, in ``[1, N * T]``. Defaults to 5.
+
+    Examples:
+        >>> demos = torch.tensor([[[0.0], [1.0], [2.0]], [[10.0], [11.0], [12.0]]])
+        >>> Retrieval(demos, num_neighbours=2)(torch.tensor([[[0.9]]]))  # nearest: 1 then 0
+        tensor([[[1.5000]]])
+    """
+
+    def __init__(
+        self,
+        demos: torch.Tensor,
+        horizon: int = 1,
+        history_length: int = 1,
+        num_neighbours: int = 5,
+    ):
+        super().__init__(demos, horizon, history_length)
+        check_positive_int("num_neighbours", num_neighbours)
+        if num_neighbours > self.num_demos * self.demo_length:
+            raise ValueError(
+                f"num_neighbours={num_neighbours} exceeds the {self.num_demos * self.demo_length} demo states"
+            )
+        self.num_neighbours = num_neighbours
+
+    def _predict(self, history: torch.Tensor, step: torch.Tensor | None) -> torch.Tensor:
+        distances = self._window_distances(history).flatten(1)
+        nearest = distances.topk(self.num_neighbours, dim=-1, largest=False).indices
+        demo, time = nearest // self.demo_length, nearest % self.demo_length
+        return self._successor_states(demo, time).mean(1)
+
+    def extra_repr(self) -> str:
+        return f"{super().extra_repr()}, num_neighbours={self.num_neighbours}"

@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# Sets up .venv, then runs the test suite (unit tests, doctests, small end-to-end runs).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+export MUJOCO_GL=${MUJOCO_GL:-egl}
+.venv/bin/python -m pytest "$@"
