@@ -1,0 +1,4 @@
+"""rewardpipe's TorchRL transforms: composable on a ``TransformedEnv`` or a replay buffer."""
+from transforms.task_onehot import TaskOneHot
+
+__all__ = ["TaskOneHot"]

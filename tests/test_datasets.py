@@ -1,0 +1,130 @@
+import json
+
+import pytest
+import torch
+
+import pipeline.data.collect as collect_module
+from pipeline.data import DatasetError, collect_episodes, load_episodes, shard_plan
+from pipeline.data.episodes import SCHEMA_VERSION, STEP_KEYS
+
+STEPS = 20
+MIX = {"expert": 3, "random": 2}
+
+
+def _collect(root, **kwargs):
+    options = dict(task="reach-v3", policy_mix=MIX, seed=0, num_envs=2, max_episode_steps=STEPS, progress=False)
+    options.update(kwargs)
+    return collect_episodes(root, **options)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return _collect(tmp_path_factory.mktemp("data") / "reach")
+
+
+def test_round_trip_keys_shapes_labels(dataset):
+    episodes = dataset.episodes()
+    assert episodes.batch_size == (5, STEPS) and dataset.num_episodes == 5
+    for key, (shape, dtype) in STEP_KEYS.items():
+        assert episodes[key].shape == (5, STEPS, *shape) and episodes[key].dtype == dtype
+    assert episodes["episode"][:, 0, 0].tolist() == [0, 1, 2, 3, 4]
+    labels = [dataset.policy_labels[i] for i in episodes["policy"][:, 0, 0].tolist()]
+    assert labels == ["expert"] * 3 + ["random"] * 2
+    # consecutive steps chain, and the last step is a truncation
+    torch.testing.assert_close(episodes["observation"][:, 1:], episodes["next", "observation"][:, :-1])
+    assert episodes["next", "truncated"][:, -1].all() and not episodes["next", "terminated"].any()
+    assert (episodes["goal_index"] == episodes["goal_index"][:, :1]).all()
+    assert dataset.states().shape == (5, STEPS + 1, 39)
+
+
+def test_metadata(dataset):
+    meta = dataset.metadata
+    assert meta["schema_version"] == SCHEMA_VERSION and meta["complete"] is True
+    assert meta["task"] == "reach-v3" and meta["seed"] == 0 and meta["policy_mix"] == MIX
+    assert {"torch", "torchrl", "tensordict", "metaworld", "mujoco", "gymnasium"} <= set(meta["versions"])
+    assert [s["episodes"] for s in meta["shards"]] == [2, 1, 2]
+
+
+def test_same_seed_same_data_other_seed_other_data(dataset, tmp_path):
+    again = _collect(tmp_path / "again").episodes()
+    assert (again == dataset.episodes()).all()
+    other = _collect(tmp_path / "other", seed=1).episodes()
+    assert not torch.equal(other["observation"], dataset.episodes()["observation"])
+
+
+def test_resume_after_a_kill_loses_only_the_unfinished_shard(dataset, tmp_path, monkeypatch):
+    root = tmp_path / "killed"
+    real_write = collect_module._write_shard
+    written = []
+
+    def write_then_die(batch, directory):
+        if len(written) == 2:
+            directory.with_name(f".tmp-{directory.name}-999").mkdir()  # a half-written shard
+            raise KeyboardInterrupt
+        written.append(directory.name)
+        real_write(batch, directory)
+
+    monkeypatch.setattr(collect_module, "_write_shard", write_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        _collect(root)
+    meta = json.loads((root / "metadata.json").read_text())
+    assert [s["name"] for s in meta["shards"]] == ["00000", "00001"] and meta["complete"] is False
+    assert load_episodes(root).num_episodes == 3
+
+    monkeypatch.setattr(collect_module, "_write_shard", real_write)
+    resumed = _collect(root)
+    assert (resumed.episodes() == dataset.episodes()).all()
+    assert not list((root / "shards").glob(".tmp-*"))
+
+
+def test_resume_with_other_settings_is_refused(dataset):
+    with pytest.raises(DatasetError, match=r"collected with other settings \(seed: 0 on disk, 1 asked\)"):
+        _collect(dataset.root, seed=1)
+
+
+def _copy(dataset, tmp_path):
+    import shutil
+
+    root = tmp_path / "copy"
+    shutil.copytree(dataset.root, root)
+    return root
+
+
+def test_truncated_memmap_is_one_line_error(dataset, tmp_path):
+    root = _copy(dataset, tmp_path)
+    file = root / "shards" / "00001" / "next" / "reward.memmap"
+    file.write_bytes(file.read_bytes()[:10])
+    with pytest.raises(DatasetError, match=r"shards/00001") as info:
+        load_episodes(root)
+    assert "\n" not in str(info.value)
+
+
+def test_corrupt_metadata_and_other_schema(dataset, tmp_path):
+    root = _copy(dataset, tmp_path)
+    (root / "metadata.json").write_text("{not json")
+    with pytest.raises(DatasetError, match="corrupt dataset metadata"):
+        load_episodes(root)
+    (root / "metadata.json").write_text(json.dumps({"schema_version": 99}))
+    with pytest.raises(DatasetError, match="schema version 99"):
+        load_episodes(root)
+    with pytest.raises(DatasetError, match="no dataset at"):
+        load_episodes(tmp_path / "nowhere")
+
+
+def test_missing_shard_is_reported(dataset, tmp_path):
+    import shutil
+
+    root = _copy(dataset, tmp_path)
+    shutil.rmtree(root / "shards" / "00002")
+    with pytest.raises(DatasetError, match="corrupt shard .*00002"):
+        load_episodes(root)
+
+
+def test_shard_plan():
+    plan = shard_plan({"expert": 5, "random": 1}, num_envs=2)
+    assert [(s["policy"], s["episodes"], s["first_episode"]) for s in plan] == [
+        ("expert", 2, 0), ("expert", 2, 2), ("expert", 1, 4), ("random", 1, 5)]
+    with pytest.raises(ValueError, match="unknown policy label 'oracle'"):
+        shard_plan({"oracle": 1}, 2)
+    with pytest.raises(ValueError, match="at least one episode"):
+        shard_plan({"expert": 0}, 2)
