@@ -320,5 +320,11 @@ def test_training_argument_errors(linear_task, kwargs, message):
     arguments = {"epochs": 1, "batch_size": 8, "lr": 1e-3, **kwargs}
     with pytest.raises(ValueError, match=message):
         train_reward_model(RewardEnsemble(obs_dim=6, action_dim=2, hidden_dim=8), train, None, progress=False, **arguments)
+
+
+def test_training_input_errors(linear_task):
+    train, _ = linear_task
+    with pytest.raises(ValueError, match=r"val_pairs lacks \['label'\]; the loss reads \['observation', 'action', 'label'\]"):
+        train_reward_model(RewardEnsemble(obs_dim=6, action_dim=2, hidden_dim=8), train, train.exclude("label"), epochs=1, progress=False)
     with pytest.raises(ValueError, match=r"bootstrap needs an ensemble with num_members, got RewardModel"):
         train_reward_model(RewardModel(6, 2, 8), train, None, epochs=1, progress=False, bootstrap=True)

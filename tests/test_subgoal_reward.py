@@ -4,7 +4,7 @@ import math
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.data import Composite, Unbounded
+from torchrl.data import Composite, LazyTensorStorage, SliceSampler, TensorDictReplayBuffer, Unbounded
 from torchrl.envs import Compose, EnvBase, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
@@ -267,6 +267,27 @@ def test_forward_matches_the_online_rewards_across_episode_ends():
     transform(offline)
     torch.testing.assert_close(offline["next", "subgoal_similarity"], rollout["next", "subgoal_similarity"])
     torch.testing.assert_close(offline["next", "reward"], rollout["next", "reward"])
+
+
+def test_in_a_replay_buffer_slices_are_relabelled_like_online():
+    env = line_env(SubgoalReward(ShiftPlanner(STAY)), batch_size=(2,))
+    torch.manual_seed(0)
+    rollout = env.rollout(6)
+    rollout["episode"] = torch.tensor([[0], [1]]).expand(2, 6)
+    online = rollout["next", "reward"].clone()
+    rollout["next", "reward"] = torch.zeros_like(online)
+    buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(12),
+        sampler=SliceSampler(slice_len=3, traj_key="episode"),
+        batch_size=6,
+        transform=SubgoalReward(ShiftPlanner(STAY)),
+    )
+    buffer.extend(rollout.reshape(-1))
+    sample = buffer.sample()
+    # each sampled step finds its online reward again (looked up by its observation)
+    match = (sample["observation"][:, None] == rollout["observation"].reshape(1, 12, 3)).all(-1)
+    assert (match.sum(-1) == 1).all()
+    torch.testing.assert_close(sample["next", "reward"], online.reshape(12, 1)[match.float().argmax(-1)])
 
 
 def test_forward_needs_a_time_dimension():

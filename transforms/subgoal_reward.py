@@ -68,8 +68,23 @@ class SubgoalReward(Transform):
     env, not inside ``ParallelEnv`` workers: the planner then runs once per step on the
     whole batch.
 
-    What works, measured on ``drawer-open-v3`` with a :class:`~pipeline.planners.MeanPath`
-    of 10 scripted-expert demos: MEASUREMENTS
+    What works, measured on ``drawer-open-v3`` (10 scripted-expert demos as the planner's
+    data; similarity of 5 held-out expert and 5 uniform-random episodes of 500 steps; "AUC"
+    is the chance that an expert step scores above a random one):
+
+    - the report's raw 39-d cosine is near 1 everywhere (MeanPath: expert median 0.998,
+      random 0.992, 55% of random steps above 0.99), so ``add`` mostly adds a constant;
+    - :class:`~pipeline.planners.MeanPath` averages demos whose drawers sit up to 19 cm apart:
+      its subgoal lies between them, 5-7 cm from the expert's next state (a step is < 1 cm).
+      Normalised, the expert then scores *below* random (cosine AUC 0.23-0.26, for any ``dims``,
+      ``H`` or ``k``); ``time_window=50`` restores the order (normalised hand+object -MSE AUC 0.93);
+    - :class:`~pipeline.planners.Retrieval` of the 10 nearest demo states predicts within
+      0.7 cm and separates cleanly: normalised cosine AUC 0.995 (expert p5 0.997, random
+      median 0.95), normalised -MSE on hand and object ``dims=[0, 1, 2, 4, 5, 6]`` AUC 0.995
+      (expert mean -0.003, random -0.49).
+
+    So: a planner that does not blur across goal variations (Retrieval, or MeanPath with a
+    time window), ``normalize=True``, and -MSE (or cosine) on the hand and object dims.
 
     Args:
         planner (Planner): predicts ``[*B, k, D]`` states from ``[*B, H, D]`` histories.
@@ -207,7 +222,7 @@ class SubgoalReward(Transform):
         next_tensordict.set(self.env_reward_key, env_reward)
         next_tensordict.set(self.similarity_key, similarity)
         next_tensordict.set(self.reward_key, reward)
-        next_tensordict.set(self.history_key, torch.cat([observation.unsqueeze(-2), history[..., :-1, :]], dim=-2))
+        next_tensordict.set(self.history_key, torch.cat([history[..., 1:, :], observation.unsqueeze(-2)], dim=-2))
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
@@ -227,10 +242,11 @@ class SubgoalReward(Transform):
 
         Rebuilds each step's history from ``observation`` along the time dimension, padding
         with the episode's first observation; an episode starts at ``t = 0`` and after every
-        ``("next", "done")``. A slice that starts mid-episode is padded with its own first
-        observation, so its first ``H - 1`` histories (and, for ``potential``, its first
-        ``Φ_t``, taken as 0) differ from what the env saw. Samples of unrelated transitions
-        (no time dimension) cannot be relabelled this way.
+        ``("next", "done")``. So it also relabels the flat samples of a
+        ``TensorDictReplayBuffer`` with a ``SliceSampler``, which marks each slice's end as
+        done. A slice that starts mid-episode is padded with its own first observation, so its
+        first ``H - 1`` histories (and, for ``potential``, its first ``Φ_t``, taken as 0) differ
+        from what the env saw. Samples of unrelated transitions cannot be relabelled this way.
 
         Writes ``("next", env_reward_key)`` (kept if already there, so relabelling twice gives
         the same result), ``("next", similarity_key)`` and ``("next", reward_key)``.

@@ -208,8 +208,12 @@ def train_reward_model(
         raise ValueError(f"lr must be > 0, got {lr}")
     if len(train_pairs) == 0:
         raise ValueError("train_pairs is empty")
-    generator = torch.Generator().manual_seed(seed)
     loss_fn = BradleyTerryLoss(model)
+    for name, pairs in (("train_pairs", train_pairs), ("val_pairs", val_pairs)):
+        missing = [] if pairs is None else [key for key in loss_fn.in_keys if key not in pairs.keys(True)]
+        if missing:
+            raise ValueError(f"{name} lacks {missing}; the loss reads {loss_fn.in_keys}")
+    generator = torch.Generator().manual_seed(seed)
     train_pairs = train_pairs.copy()
     if bootstrap:
         num_members = getattr(model, "num_members", None)

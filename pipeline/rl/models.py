@@ -1,0 +1,103 @@
+"""Actor and critic of the on-policy agents: CleanRL's MLPs as TorchRL modules.
+
+CleanRL's ``ppo_continuous_action`` uses two separate 64-64 tanh MLPs with orthogonal
+initialisation (gain sqrt(2) in hidden layers, 0.01 on the action mean, 1 on the value)
+and a Gaussian policy whose log-std is one learned vector that does not depend on the
+state. The same networks are built here as a :class:`~torchrl.modules.ProbabilisticActor`
+(``observation`` -> ``loc``, ``scale`` -> ``action``, ``action_log_prob``) and a
+:class:`~torchrl.modules.ValueOperator` (``observation`` -> ``state_value``).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
+from torch import nn
+from torchrl.data import TensorSpec
+from torchrl.modules import IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
+
+__all__ = ["ACTIVATIONS", "DISTRIBUTIONS", "make_actor", "make_critic"]
+
+#: activation name in the config -> module class.
+ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
+#: ``normal``: CleanRL's Gaussian, actions clipped by the env; ``tanh_normal``: squashed into the bounds.
+DISTRIBUTIONS = ("normal", "tanh_normal")
+
+
+def _mlp(in_features: int, out_features: int, hidden_sizes: Sequence[int], activation: str, out_gain: float) -> nn.Sequential:
+    """CleanRL's ``layer_init`` MLP: orthogonal weights, zero biases, a chosen gain on the last layer."""
+    sizes = [in_features, *hidden_sizes]
+    layers: list[nn.Module] = []
+    for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+        layers += [_init(nn.Linear(fan_in, fan_out), math.sqrt(2)), ACTIVATIONS[activation]()]
+    layers.append(_init(nn.Linear(sizes[-1], out_features), out_gain))
+    return nn.Sequential(*layers)
+
+
+def _init(layer: nn.Linear, gain: float) -> nn.Linear:
+    nn.init.orthogonal_(layer.weight, gain)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+def make_actor(
+    observation_dim: int,
+    action_spec: TensorSpec,
+    hidden_sizes: Sequence[int] = (64, 64),
+    activation: str = "tanh",
+    distribution: str = "normal",
+    init_log_std: float = 0.0,
+) -> ProbabilisticActor:
+    """A Gaussian policy with a state-independent log-std, as in CleanRL.
+
+    Args:
+        observation_dim (int): size of ``observation``.
+        action_spec (TensorSpec): the env's unbatched, bounded action spec (``tanh_normal`` squashes into its bounds).
+        hidden_sizes (sequence of int, optional): hidden layer widths. Defaults to ``(64, 64)``.
+        activation (str, optional): one of :data:`ACTIVATIONS`. Defaults to ``"tanh"``.
+        distribution (str, optional): one of :data:`DISTRIBUTIONS`. Defaults to ``"normal"``.
+        init_log_std (float, optional): initial log-std of every action dimension. Defaults to ``0.0``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> actor = make_actor(39, Bounded(-1.0, 1.0, shape=(4,)))
+        >>> td = actor(TensorDict(observation=torch.zeros(2, 39), batch_size=[2]))
+        >>> td["action"].shape, td["action_log_prob"].shape, td["scale"][0]
+        (torch.Size([2, 4]), torch.Size([2]), tensor([1., 1., 1., 1.], grad_fn=<SelectBackward0>))
+    """
+    action_dim = action_spec.shape[-1]
+    net = nn.Sequential(
+        _mlp(observation_dim, action_dim, hidden_sizes, activation, out_gain=0.01),
+        AddStateIndependentNormalScale(action_dim, init_value=init_log_std),
+    )
+    module = TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"])
+    if distribution == "normal":
+        distribution_class, distribution_kwargs = IndependentNormal, {}
+    else:
+        distribution_class = TanhNormal
+        distribution_kwargs = {"low": action_spec.space.low, "high": action_spec.space.high}
+    return ProbabilisticActor(
+        module,
+        in_keys=["loc", "scale"],
+        spec=action_spec,
+        distribution_class=distribution_class,
+        distribution_kwargs=distribution_kwargs,
+        return_log_prob=True,
+    )
+
+
+def make_critic(observation_dim: int, hidden_sizes: Sequence[int] = (64, 64), activation: str = "tanh") -> ValueOperator:
+    """A state-value MLP (``observation`` -> ``state_value``), separate from the actor as in CleanRL.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> critic = make_critic(39)
+        >>> critic(TensorDict(observation=torch.zeros(3, 39), batch_size=[3]))["state_value"].shape
+        torch.Size([3, 1])
+    """
+    return ValueOperator(_mlp(observation_dim, 1, hidden_sizes, activation, out_gain=1.0), in_keys=["observation"])
