@@ -290,6 +290,12 @@ def test_in_a_replay_buffer_slices_are_relabelled_like_online():
     torch.testing.assert_close(sample["next", "reward"], online.reshape(12, 1)[match.float().argmax(-1)])
 
 
+def test_stepping_without_a_reset_history_names_the_missing_key():
+    env = line_env(SubgoalReward(ShiftPlanner(STAY)))
+    with pytest.raises(KeyError, match="'subgoal_history' is missing from the step's input"):
+        env.step(env.reset().exclude("subgoal_history").set("action", torch.zeros(3)))
+
+
 def test_forward_needs_a_time_dimension():
     with pytest.raises(ValueError, match="needs a time dimension"):
         SubgoalReward(ShiftPlanner(STAY))(TensorDict({"observation": torch.zeros(3)}, batch_size=[]))

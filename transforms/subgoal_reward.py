@@ -19,6 +19,7 @@ WEIGHTINGS = ("uniform", "discounted")
 MSE_SIGNS = ("negative", "report")
 # Ng et al. (1999): the potential of a terminal state is 0, so shaping cannot reward ending.
 _TERMINATED_KEY = "terminated"
+# Offline, an episode starts after each step whose ("next", "done") is set.
 _DONE_KEY = "done"
 
 
@@ -74,7 +75,7 @@ class SubgoalReward(Transform):
 
     - the report's raw 39-d cosine is near 1 everywhere (MeanPath: expert median 0.998,
       random 0.992, 55% of random steps above 0.99), so ``add`` mostly adds a constant;
-    - :class:`~pipeline.planners.MeanPath` averages demos whose drawers sit up to 19 cm apart:
+    - :class:`~pipeline.planners.MeanPath` averages demos whose drawers lie up to 19 cm apart:
       its subgoal lies between them, 5-7 cm from the expert's next state (a step is < 1 cm).
       Normalised, the expert then scores *below* random (cosine AUC 0.23-0.26, for any ``dims``,
       ``H`` or ``k``); ``time_window=50`` restores the order (normalised hand+object -MSE AUC 0.93);
@@ -212,7 +213,9 @@ class SubgoalReward(Transform):
     # ---- online: env.step / env.reset ----
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        history = tensordict.get(self.history_key)
+        history = tensordict.get(self.history_key, None)
+        if history is None:
+            raise KeyError(f"{self.history_key!r} is missing from the step's input; step from the output of env.reset()")
         observation = next_tensordict.get(self.observation_key)
         step = tensordict.get(self.step_key) if self.planner.uses_step else None
         similarity = self.similarity(observation, self.subgoals(history, step))

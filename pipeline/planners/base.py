@@ -166,7 +166,9 @@ class DemoPlanner(Planner):
     Histories are matched to demonstration windows in normalised space: the distance of a
     history to the window of demo ``n`` ending at time ``t`` is the sum over the ``H``
     positions of squared Euclidean distances, demo windows being padded at the start with
-    the demo's first state (:func:`window_indices`).
+    the demo's first state (:func:`window_indices`). One call compares every history with
+    every demo window at once: ``B * H * N * T`` floats, about 80 MB for 2,000 histories
+    against 10 demos of 500 states, so relabel long trajectories in pieces.
 
     Args:
         demos (torch.Tensor): ``[N, T, D]`` demonstration states.

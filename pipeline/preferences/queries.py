@@ -15,25 +15,21 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from safetensors import SafetensorError, safe_open
-from safetensors.torch import save as safetensors_bytes
 from tensordict import TensorDict, TensorDictBase
 
 from pipeline.envs import check_task
+from pipeline.io import load_safetensors, save_safetensors
 
 __all__ = [
     "QUERY_SCHEMA",
     "LABEL_VALUES",
     "QueryTable",
     "check_labels",
-    "save_safetensors",
-    "load_safetensors",
 ]
 
 QUERY_SCHEMA = "rewardpipe.queries.v1"
@@ -47,37 +43,6 @@ _COLUMNS: dict[str, tuple[torch.dtype, tuple[int, ...]]] = {
     "start": (torch.int64, (2,)),
     "label": (torch.float32, ()),
 }
-
-
-def save_safetensors(path: str | os.PathLike, tensors: Mapping[str, torch.Tensor], metadata: Mapping[str, str]) -> Path:
-    """Write ``tensors`` and string ``metadata`` to ``path`` atomically (temp file in the same folder, then ``os.replace``)."""
-    path = Path(path)
-    data = safetensors_bytes({name: tensor.detach().contiguous().cpu() for name, tensor in tensors.items()}, dict(metadata))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as file:
-            file.write(data)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temp, path)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def load_safetensors(path: str | os.PathLike, schema: str) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
-    """Read a file written by :func:`save_safetensors` whose metadata ``schema`` must be ``schema``."""
-    try:
-        with safe_open(str(path), framework="pt") as file:
-            metadata = file.metadata() or {}
-            tensors = {name: file.get_tensor(name) for name in file.keys()}
-    except (SafetensorError, OSError) as err:
-        raise ValueError(f"{path} is not a readable safetensors file: {str(err).splitlines()[0]}") from None
-    if metadata.get("schema") != schema:
-        raise ValueError(f"{path} has schema {metadata.get('schema')!r}, expected {schema!r}")
-    return tensors, metadata
 
 
 def check_labels(labels: torch.Tensor) -> torch.Tensor:

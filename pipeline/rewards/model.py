@@ -25,7 +25,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from pipeline.envs import ACTION_DIM, OBS_DIM
-from pipeline.preferences.queries import load_safetensors, save_safetensors
+from pipeline.io import load_safetensors, save_safetensors
 
 __all__ = [
     "REWARD_SCHEMA",

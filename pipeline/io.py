@@ -1,0 +1,60 @@
+"""Files that are written atomically and read back without executing code.
+
+Every writer goes through a temporary file in the destination folder, ``fsync`` and
+``os.replace``, so a reader sees the old file or the new one, never a part of one.
+Tensors go to safetensors with a ``schema`` tag in the metadata, checked on load.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save as safetensors_bytes
+
+__all__ = ["write_bytes_atomic", "write_json_atomic", "save_safetensors", "load_safetensors"]
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as file:
+            file.write(data)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temp, path)
+    except BaseException:
+        Path(temp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_json_atomic(path: str | os.PathLike, payload: dict) -> Path:
+    """Write ``payload`` as indented JSON, atomically."""
+    return write_bytes_atomic(path, json.dumps(payload, indent=2).encode())
+
+
+def save_safetensors(path: str | os.PathLike, tensors: Mapping[str, torch.Tensor], metadata: Mapping[str, str]) -> Path:
+    """Write ``tensors`` and string ``metadata`` (which should hold a ``schema`` tag) atomically."""
+    data = safetensors_bytes({name: tensor.detach().contiguous().cpu() for name, tensor in tensors.items()}, dict(metadata))
+    return write_bytes_atomic(path, data)
+
+
+def load_safetensors(path: str | os.PathLike, schema: str) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+    """Read a file written by :func:`save_safetensors` whose metadata ``schema`` must be ``schema``."""
+    try:
+        with safe_open(str(path), framework="pt") as file:
+            metadata = file.metadata() or {}
+            tensors = {name: file.get_tensor(name) for name in file.keys()}
+    except (SafetensorError, OSError) as err:
+        raise ValueError(f"{path} is not a readable safetensors file: {str(err).splitlines()[0]}") from None
+    if metadata.get("schema") != schema:
+        raise ValueError(f"{path} has schema {metadata.get('schema')!r}, expected {schema!r}")
+    return tensors, metadata

@@ -1,0 +1,121 @@
+"""What the learner optimises: the reward transform of a run, and CleanRL's reward scaling.
+
+Both sit on top of the batched env, after ``RewardSum`` has recorded the env's own
+return (``episode_reward``), so the logged return is always the environment's.
+:func:`make_reward_transform` maps the ``reward:`` section of a training config to a
+transform (``None`` for the env's reward); a new kind is one entry in ``_BUILDERS``.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import torch
+from tensordict import NestedKey, TensorDictBase
+from torchrl.envs.transforms import Transform
+
+__all__ = ["REWARD_KINDS", "check_reward_kind", "make_reward_transform", "ReturnScaling"]
+
+
+def _env_reward(cfg: Any, *, task: str, seed: int) -> None:
+    """``kind: env``: the environment's own reward, unchanged (vanilla PPO)."""
+    return None
+
+
+#: reward kind -> builder ``(reward_cfg, *, task, seed) -> Transform | None``.
+_BUILDERS: dict[str, Callable[..., Transform | None]] = {"env": _env_reward}
+REWARD_KINDS = tuple(_BUILDERS)
+
+
+def check_reward_kind(kind: str) -> str:
+    """Return ``kind`` if a builder exists for it, else raise a one-line ``ValueError``.
+
+    Examples:
+        >>> check_reward_kind("env")
+        'env'
+        >>> check_reward_kind("learned")
+        Traceback (most recent call last):
+        ...
+        ValueError: unknown reward kind 'learned'; known kinds: env
+    """
+    if kind not in _BUILDERS:
+        raise ValueError(f"unknown reward kind {kind!r}; known kinds: {', '.join(REWARD_KINDS)}")
+    return kind
+
+
+def make_reward_transform(cfg: Any, *, task: str, seed: int) -> Transform | None:
+    """The transform that replaces ``("next", "reward")`` for training, or ``None`` to keep the env's.
+
+    Args:
+        cfg: the ``reward`` section of the config; ``cfg.kind`` picks the builder.
+        task (str): the Meta-World task the env runs.
+        seed (int): the run's seed.
+    """
+    return _BUILDERS[check_reward_kind(cfg.kind)](cfg, task=task, seed=seed)
+
+
+class ReturnScaling(Transform):
+    """Divides the reward by the running standard deviation of its discounted return.
+
+    This is gymnasium's ``NormalizeReward``, which CleanRL's PPO wraps every env in: it
+    keeps value targets near unit scale whatever the reward's scale (Meta-World pays up
+    to 10 per step), so one set of PPO hyperparameters fits every reward kind. The
+    return of each env accumulates as ``G = gamma * G * (1 - terminated) + r`` (so
+    truncation does not restart it, as in gymnasium); the mean/variance of ``G`` over
+    all envs and steps are float64 buffers, carried by ``state_dict``. The reward is
+    not centred (see openai/baselines#538).
+
+    Args:
+        gamma (float): the discount of the return, the learner's ``gamma``.
+        epsilon (float, optional): added to the variance. Defaults to ``1e-8``.
+        in_keys (sequence of NestedKey, optional): the reward entry. Defaults to ``["reward"]``.
+        out_keys (sequence of NestedKey, optional): where to write it. Defaults to ``in_keys``.
+
+    Examples:
+        >>> from pipeline.envs import make_batched_env
+        >>> env = make_batched_env("reach-v3", num_envs=2, seed=0).append_transform(ReturnScaling(gamma=0.99))
+        >>> td = env.rollout(3)
+        >>> scaling = env.transform[-1]
+        >>> round(scaling.count.item()), scaling.discounted_return.shape  # 3 steps of 2 envs
+        (6, torch.Size([2, 1]))
+    """
+
+    def __init__(
+        self,
+        gamma: float,
+        epsilon: float = 1e-8,
+        in_keys: Sequence[NestedKey] | None = None,
+        out_keys: Sequence[NestedKey] | None = None,
+    ):
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {gamma}")
+        in_keys = ["reward"] if in_keys is None else list(in_keys)
+        super().__init__(in_keys=in_keys, out_keys=list(in_keys) if out_keys is None else list(out_keys))
+        self.gamma = gamma
+        self.epsilon = epsilon
+        # gymnasium's RunningMeanStd starts from count 1e-4, mean 0, variance 1.
+        self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
+        self.register_buffer("mean", torch.tensor(0.0, dtype=torch.float64))
+        self.register_buffer("var", torch.tensor(1.0, dtype=torch.float64))
+        # Episode state, like the env's own: not saved (a resumed run starts new episodes).
+        self.register_buffer("discounted_return", None, persistent=False)
+
+    def _update(self, returns: torch.Tensor) -> None:
+        """The parallel mean/variance update of gymnasium's ``RunningMeanStd``."""
+        batch_mean, batch_var, batch_count = returns.mean(), returns.var(correction=0), returns.numel()
+        delta = batch_mean - self.mean
+        total = self.count + batch_count
+        m2 = self.var * self.count + batch_var * batch_count + delta.square() * self.count * batch_count / total
+        self.mean.add_(delta * batch_count / total)
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        reward = next_tensordict.get(self.in_keys[0])
+        terminated = next_tensordict.get("terminated")
+        if self.discounted_return is None or self.discounted_return.shape != reward.shape:
+            self.discounted_return = torch.zeros_like(reward, dtype=torch.float64)
+        self.discounted_return = self.discounted_return * self.gamma * (~terminated) + reward
+        self._update(self.discounted_return)
+        next_tensordict.set(self.out_keys[0], (reward / (self.var + self.epsilon).sqrt()).to(reward.dtype))
+        return next_tensordict
