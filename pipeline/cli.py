@@ -46,8 +46,15 @@ def _run_collect(cfg) -> None:
     print(f"wrote {dataset.num_episodes} episodes of {cfg.task} to {dataset.root} (success rate {success:.2f})")
 
 
+def _run_train(cfg) -> None:
+    from pipeline.rl import train_ppo
+
+    trainer = train_ppo(cfg)
+    print(f"trained PPO on {cfg.env.task} for {trainer.collected_frames} frames; logs, checkpoints and config in {cfg.run_dir}")
+
+
 #: sub-command -> the job it runs on its checked config.
-COMMANDS: dict[str, Callable] = {"collect": _run_collect}
+COMMANDS: dict[str, Callable] = {"collect": _run_collect, "train": _run_train}
 
 
 def _sweep_combinations(overrides: Sequence[str]) -> list[list[str]]:

@@ -6,6 +6,7 @@ import torch
 import pipeline.data.collect as collect_module
 from pipeline.data import DatasetError, collect_episodes, load_episodes, shard_plan
 from pipeline.data.episodes import SCHEMA_VERSION, STEP_KEYS
+from pipeline.planners import episode_states
 
 STEPS = 20
 MIX = {"expert": 3, "random": 2}
@@ -34,7 +35,7 @@ def test_round_trip_keys_shapes_labels(dataset):
     torch.testing.assert_close(episodes["observation"][:, 1:], episodes["next", "observation"][:, :-1])
     assert episodes["next", "truncated"][:, -1].all() and not episodes["next", "terminated"].any()
     assert (episodes["goal_index"] == episodes["goal_index"][:, :1]).all()
-    assert dataset.states().shape == (5, STEPS + 1, 39)
+    assert episode_states(episodes).shape == (5, STEPS + 1, 39)  # what planners read
 
 
 def test_metadata(dataset):

@@ -206,8 +206,9 @@ def test_demo_planners_reject_bad_demos(cls):
     "planner", [MeanPath(lines(1.0)), Retrieval(lines(1.0), num_neighbours=1), fitted_line_model()[0]]
 )
 def test_planners_reject_histories_of_the_wrong_shape(planner):
-    with pytest.raises(ValueError, match=rf"history must have shape \[\*B, H={planner.history_length}, D=1\], got \(1, {planner.history_length}, 3\)"):
-        planner(torch.zeros(1, planner.history_length, 3))
+    h = planner.history_length
+    with pytest.raises(ValueError, match=rf"history must have shape \[\*B, H={h}, D=1\], got \(1, {h}, 3\)"):
+        planner(torch.zeros(1, h, 3))
     with pytest.raises(ValueError, match=r"got \(1, 7, 1\)"):
         planner(torch.zeros(1, 7, 1))
 

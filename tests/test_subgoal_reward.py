@@ -34,7 +34,9 @@ class LineEnv(EnvBase):
         self.state = torch.where(reset, START, self.state)
         self.count = torch.where(reset, 0, self.count)
         done = torch.zeros_like(self.count, dtype=torch.bool)
-        return TensorDict(observation=self.state.clone(), done=done, terminated=done.clone(), batch_size=self.batch_size)
+        return TensorDict(
+            observation=self.state.clone(), done=done, terminated=done.clone(), batch_size=self.batch_size
+        )
 
     def _step(self, tensordict):
         self.state = self.state + tensordict["action"]
@@ -88,7 +90,8 @@ def step(env, td, action):
 
 
 def test_single_metaworld_env_passes_check_env_specs():
-    env = make_env("reach-v3").append_transform(SubgoalReward(MeanPath(torch.randn(3, 12, 39), horizon=2, history_length=2)))
+    planner = MeanPath(torch.randn(3, 12, 39), horizon=2, history_length=2)
+    env = make_env("reach-v3").append_transform(SubgoalReward(planner))
     check_env_specs(env)
     assert env.reward_keys == ["reward"]
     rollout = env.rollout(3)
@@ -156,7 +159,8 @@ def test_distances_against_exact_values(kwargs, similarity):
 
 
 def test_normalisation_uses_the_planners_demo_statistics():
-    planner = ShiftPlanner([[0.0, 0.0, 1.0]], state_mean=torch.tensor([1.0, 0.0, 0.0]), state_std=torch.tensor([1.0, 2.0, 4.0]))
+    mean, std = torch.tensor([1.0, 0.0, 0.0]), torch.tensor([1.0, 2.0, 4.0])
+    planner = ShiftPlanner([[0.0, 0.0, 1.0]], state_mean=mean, state_std=std)
     env = line_env(SubgoalReward(planner, distance="mse"))
     stepped, _ = step(env, env.reset(), [0.0, 1.0, 0.0])
     # s1 = (1, 1, 0) -> (0, 0.5, 0); subgoal (1, 0, 1) -> (0, 0, 0.25)
@@ -171,7 +175,9 @@ def test_replace_mode_drops_the_env_reward():
 
 
 def test_potential_mode_uses_the_previous_similarity_and_zero_at_reset_and_termination():
-    transform = SubgoalReward(ShiftPlanner(STAY), distance="mse", mode="potential", coef=2.0, gamma=0.5, normalize=False)
+    transform = SubgoalReward(
+        ShiftPlanner(STAY), distance="mse", mode="potential", coef=2.0, gamma=0.5, normalize=False
+    )
     env = line_env(transform, episode_length=2)
     stepped, td = step(env, env.reset(), [0.0, 1.0, 0.0])  # Φ1 = -1/3
     torch.testing.assert_close(stepped["next", "reward"], torch.tensor([1.0 + 2.0 * (0.5 * -1 / 3 - 0.0)]))
@@ -181,7 +187,10 @@ def test_potential_mode_uses_the_previous_similarity_and_zero_at_reset_and_termi
     torch.testing.assert_close(stepped["next", "reward"], torch.tensor([1.0 + 2.0 * (0.0 + 1 / 3)]))
 
 
-@pytest.mark.parametrize("weights, similarity", [("uniform", -(1 / 3 + 4 / 3) / 2), ("discounted", -(2 / 3 * 1 / 3 + 1 / 3 * 4 / 3))])
+@pytest.mark.parametrize(
+    "weights, similarity",
+    [("uniform", -(1 / 3 + 4 / 3) / 2), ("discounted", -(2 / 3 * 1 / 3 + 1 / 3 * 4 / 3))],  # weights 2/3, 1/3
+)
 def test_several_subgoals_with_both_weightings(weights, similarity):
     planner = ShiftPlanner([[0.0, 0.0, 0.0], [0.0, 3.0, 0.0]])  # s1 - subgoals: (0, 1, 0), (0, -2, 0)
     transform = SubgoalReward(planner, distance="mse", weights=weights, subgoal_discount=0.5, normalize=False)
@@ -248,7 +257,8 @@ def test_forward_relabels_a_hand_built_trajectory():
     similarity = torch.tensor([-1 / 3, -4 / 3, -3.0]).reshape(1, 3, 1)
     torch.testing.assert_close(out["next", "subgoal_similarity"], similarity)
     # Φ of the previous step, 0 at each episode's first step (t=0 and t=2)
-    torch.testing.assert_close(out["next", "reward"], 7.0 + similarity - torch.tensor([0.0, -1 / 3, 0.0]).reshape(1, 3, 1))
+    previous = torch.tensor([0.0, -1 / 3, 0.0]).reshape(1, 3, 1)
+    torch.testing.assert_close(out["next", "reward"], 7.0 + similarity - previous)
     torch.testing.assert_close(out["next", "env_reward"], torch.full((1, 3, 1), 7.0))
     # relabelling again starts from env_reward, not from the already shaped reward
     torch.testing.assert_close(transform(out.clone())["next", "reward"], out["next", "reward"])

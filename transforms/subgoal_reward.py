@@ -35,7 +35,9 @@ def _dims_index(dims: Sequence[int] | slice | None, state_dim: int) -> torch.Ten
         return None
     index = list(range(state_dim))[dims] if isinstance(dims, slice) else list(dims)
     if not index or any(isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < state_dim for i in index):
-        raise ValueError(f"dims must select at least one of the {state_dim} state dimensions by int index or slice, got {dims!r}")
+        raise ValueError(
+            f"dims must select at least one of the {state_dim} state dimensions by int index or slice, got {dims!r}"
+        )
     return torch.tensor(index)
 
 
@@ -152,8 +154,11 @@ class SubgoalReward(Transform):
         self.weighting = _choice("weights", weights, WEIGHTINGS)
         self.mse_sign = _choice("mse_sign", mse_sign, MSE_SIGNS)
         num_subgoals = planner.horizon if num_subgoals is None else num_subgoals
-        if isinstance(num_subgoals, bool) or not isinstance(num_subgoals, int) or not 1 <= num_subgoals <= planner.horizon:
-            raise ValueError(f"num_subgoals must be an int in [1, planner.horizon={planner.horizon}], got {num_subgoals!r}")
+        valid_int = isinstance(num_subgoals, int) and not isinstance(num_subgoals, bool)
+        if not valid_int or not 1 <= num_subgoals <= planner.horizon:
+            raise ValueError(
+                f"num_subgoals must be an int in [1, planner.horizon={planner.horizon}], got {num_subgoals!r}"
+            )
         for name, value in (("subgoal_discount", subgoal_discount), ("gamma", gamma)):
             if not 0 < value <= 1:
                 raise ValueError(f"{name} must be in (0, 1], got {value}")
@@ -215,7 +220,7 @@ class SubgoalReward(Transform):
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         history = tensordict.get(self.history_key, None)
         if history is None:
-            raise KeyError(f"{self.history_key!r} is missing from the step's input; step from the output of env.reset()")
+            raise KeyError(f"{self.history_key!r} is missing from the step's input; step from env.reset()'s output")
         observation = next_tensordict.get(self.observation_key)
         step = tensordict.get(self.step_key) if self.planner.uses_step else None
         similarity = self.similarity(observation, self.subgoals(history, step))
@@ -233,9 +238,8 @@ class SubgoalReward(Transform):
         observation = tensordict_reset.get(self.observation_key)
         history_shape = (*observation.shape[:-1], self.planner.history_length, observation.shape[-1])
         tensordict_reset.set(self.history_key, observation.unsqueeze(-2).expand(history_shape).clone())
-        zeros = observation.new_zeros((*observation.shape[:-1], 1))
-        tensordict_reset.set(self.similarity_key, zeros)
-        tensordict_reset.set(self.env_reward_key, zeros.clone())
+        tensordict_reset.set(self.similarity_key, observation.new_zeros((*observation.shape[:-1], 1)))
+        tensordict_reset.set(self.env_reward_key, self.parent.full_reward_spec[self.reward_key].zero())
         return tensordict_reset
 
     # ---- offline: relabel trajectories ----
@@ -265,7 +269,8 @@ class SubgoalReward(Transform):
             starts[..., 1:] |= done[..., :-1, 0]
         times = torch.arange(length, device=observation.device).expand(tensordict.shape)
         episode_start = torch.where(starts, times, 0).cummax(-1).values
-        offsets = torch.arange(self.planner.history_length, device=observation.device) - (self.planner.history_length - 1)
+        history_length = self.planner.history_length
+        offsets = torch.arange(history_length, device=observation.device) - (history_length - 1)
         window = torch.maximum(times[..., None] + offsets, episode_start[..., None])
         index = window.flatten(-2)[..., None].expand(*window.shape[:-2], -1, state_dim)
         history = observation.gather(-2, index).unflatten(-2, window.shape[-2:])
@@ -288,14 +293,20 @@ class SubgoalReward(Transform):
     def _check_observation_spec(self, observation_spec: Composite) -> None:
         keys = list(observation_spec.keys(True, True))
         if self.observation_key not in keys:
-            raise ValueError(f"observation key {self.observation_key!r} is not in the env's observation spec (keys: {keys})")
+            raise ValueError(
+                f"observation key {self.observation_key!r} is not in the env's observation spec (keys: {keys})"
+            )
         env_dim = observation_spec[self.observation_key].shape[-1]
         if env_dim != self.planner.state_dim:
             raise ValueError(
-                f"planner.state_dim={self.planner.state_dim} differs from the env's {self.observation_key!r} dimension {env_dim}"
+                f"planner.state_dim={self.planner.state_dim} differs from the env's "
+                f"{self.observation_key!r} dimension {env_dim}"
             )
         if self.planner.uses_step and self.step_key not in keys:
-            raise ValueError(f"the planner uses the step index but {self.step_key!r} is not in the env's observation spec; add StepCounter() first")
+            raise ValueError(
+                f"the planner uses the step index but {self.step_key!r} is not in the env's observation spec; "
+                "add StepCounter() first"
+            )
 
     def set_container(self, container: Transform | EnvBase) -> None:
         # Checked here as well as in the spec so a mismatch fails when the env is built, not at the first reset.
@@ -307,11 +318,10 @@ class SubgoalReward(Transform):
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         self._check_observation_spec(observation_spec)
         observation = observation_spec[self.observation_key]
-        batch = observation_spec.shape
-        observation_spec[self.history_key] = Unbounded(
-            (*batch, self.planner.history_length, self.planner.state_dim), dtype=observation.dtype, device=observation.device
-        )
-        observation_spec[self.similarity_key] = Unbounded((*batch, 1), dtype=observation.dtype, device=observation.device)
+        batch, like = observation_spec.shape, {"dtype": observation.dtype, "device": observation.device}
+        history_shape = (*batch, self.planner.history_length, self.planner.state_dim)
+        observation_spec[self.history_key] = Unbounded(history_shape, **like)
+        observation_spec[self.similarity_key] = Unbounded((*batch, 1), **like)
         observation_spec[self.env_reward_key] = self.parent.full_reward_spec[self.reward_key].clone()
         return observation_spec
 

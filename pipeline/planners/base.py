@@ -213,5 +213,8 @@ class DemoPlanner(Planner):
         return self.demos[demo[..., None], following]
 
     def extra_repr(self) -> str:
-        return f"num_demos={self.num_demos}, demo_length={self.demo_length}, horizon={self.horizon}, history_length={self.history_length}"
+        return (
+            f"num_demos={self.num_demos}, demo_length={self.demo_length}, "
+            f"horizon={self.horizon}, history_length={self.history_length}"
+        )
 

@@ -159,7 +159,7 @@ class SequenceModel(Planner):
         return losses
 
     def save(self, path: str | Path) -> None:
-        """Write the weights and statistics to ``path`` (``.safetensors``) and :meth:`hyperparameters` beside it (``.json``)."""
+        """Write weights and statistics to ``path`` (``.safetensors``), :meth:`hyperparameters` to ``.json``."""
         path = Path(path)
         if path.suffix != ".safetensors":
             raise ValueError(f"path must end in .safetensors, got {str(path)!r}")

@@ -1,0 +1,72 @@
+# rewardpipe train: PPO on one Meta-World task, CleanRL's ppo_continuous_action defaults on TorchRL parts.
+# Override any key on the command line: rewardpipe train env.task=drawer-open-v3 collector.total_frames=1000000
+# Running the same command again resumes the run in run_dir from its last checkpoint.
+defaults:
+  - train_schema   # types and ranges (pipeline/config.py)
+  - _self_
+
+seed: 1                   # seeds networks, envs (goals) and sampling; same seed, same first losses
+run_dir: runs/train/${env.task}/ppo-${reward.kind}-seed${seed}   # logs, checkpoints, config.yaml
+num_threads: 1            # torch CPU threads (the 64-64 networks are fastest with one)
+progress: true            # progress bar
+
+env:
+  task: window-open-v3    # Meta-World v3 task name (pipeline.envs.TASKS)
+  num_envs: 8             # envs stepped as one batch (CleanRL: 1; 8 is faster here at the same frames per batch)
+  num_workers: 1          # processes the envs are spread over (must divide num_envs)
+  max_episode_steps: 500  # Meta-World truncates at 500; episodes never terminate
+  normalize_observations: true  # running mean/std of observations, infinite memory (CleanRL: NormalizeObservation)
+  normalize_rewards: true       # reward / std of the discounted return (CleanRL: NormalizeReward)
+  clip: 10.0              # normalised observations and rewards are clipped to [-clip, clip] (CleanRL: 10)
+
+collector:
+  frames_per_batch: 2048  # frames per update, all envs together (CleanRL: num_envs * num_steps = 2048)
+  total_frames: 20000     # a quick start; CleanRL's default is 1000000
+
+model:
+  hidden_sizes: [64, 64]  # hidden widths of the actor and of the (separate) critic
+  activation: tanh        # tanh | relu
+  distribution: normal    # normal: Gaussian, actions clipped to [-1, 1] by the env (CleanRL) | tanh_normal: squashed
+  init_log_std: 0.0       # initial state-independent log-std of the actions (CleanRL: 0)
+
+loss:
+  gamma: 0.99             # discount
+  lmbda: 0.95             # GAE lambda
+  clip_epsilon: 0.2       # PPO ratio clip
+  clip_value: true        # clip the value update to +-clip_epsilon around the old value (CleanRL: clip_vloss)
+  entropy_coef: 0.0       # entropy bonus weight
+  value_coef: 0.5         # value loss weight, on CleanRL's 0.5 * squared error
+  normalize_advantage: true  # standardise advantages within each minibatch
+
+optim:
+  lr: 3.0e-4              # Adam learning rate at the start
+  anneal_lr: true         # decay the learning rate linearly to 0 over total_frames
+  adam_eps: 1.0e-5        # Adam epsilon (CleanRL: 1e-5)
+  num_epochs: 10          # passes over each batch (CleanRL: update_epochs)
+  num_minibatches: 32     # minibatches per pass (must divide frames_per_batch): 64 frames each
+  max_grad_norm: 0.5      # clip of the global gradient norm
+
+reward:
+  kind: env               # env: the task's own reward (vanilla PPO); see pipeline/rl/rewards.py
+
+logger:
+  backend: csv            # csv (run_dir/logs/scalars/<metric>.csv: frames,value) | tensorboard
+
+eval:
+  every_frames: 10000     # frames between evaluations with the deterministic policy; 0: none
+  num_episodes: 4         # evaluation episodes (run as one batch)
+  video: false            # also record one evaluation episode off-screen (MUJOCO_GL=egl), to run_dir/logs/videos
+  video_steps: 100        # length of that video in steps (rendering costs ~0.1-0.3 s a frame on CPU)
+
+checkpoint:
+  every_frames: 10000     # frames between checkpoints (one is also written at the end and on SIGINT/SIGTERM)
+  keep_last: 2            # checkpoints kept in run_dir/checkpoints
+
+hydra:
+  job:
+    name: train
+  run:
+    dir: ${run_dir}
+  sweep:
+    dir: runs/train-multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}

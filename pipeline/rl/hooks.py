@@ -1,0 +1,279 @@
+"""Trainer hooks shared by rewardpipe's learners, and resuming a run from its checkpoints.
+
+Each hook registers itself on a :class:`torchrl.trainers.Trainer` at the stage it needs;
+what it logs goes through the Trainer's logger (CSV or TensorBoard) against the frame
+count, under ``train/``, ``eval/`` and ``time/``:
+
+- :class:`ReplayBufferHook`: ``batch_process`` puts the collected batch in a replay
+  buffer, ``process_optim_batch`` samples each optimisation step's minibatch;
+- :class:`EpisodeStats`: ``pre_steps_log``, the env return and success of the episodes
+  that ended in the batch (``train/episode_return``, ``train/episode_success``);
+- :class:`OptimizationStats`: ``post_optim_complete_log``, the batch's mean losses
+  (``train/loss_*`` and diagnostics), the learning rate and ``time/fps``;
+- :class:`Evaluation`: ``post_steps_log``, deterministic evaluation episodes every N
+  frames (``eval/success_rate``, ``eval/return``), optionally a video;
+- :func:`resume`: restores the newest checkpoint of the Trainer's rotation.
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import NestedKey, TensorDictBase
+from torch import nn
+from torchrl.data import ReplayBuffer
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.record.loggers.csv import CSVLogger
+from torchrl.trainers import Trainer, TrainerHookBase
+
+__all__ = ["ReplayBufferHook", "EpisodeStats", "OptimizationStats", "Evaluation", "resume"]
+
+
+class ReplayBufferHook(TrainerHookBase):
+    """Feeds the optimisation steps from a replay buffer.
+
+    Each collected batch is flattened into the buffer; each optimisation step samples
+    the buffer's ``batch_size``. For PPO the buffer holds exactly one batch and samples
+    without replacement, so each epoch of ``frames_per_batch // batch_size`` steps is
+    one pass over the batch in a fresh order (CleanRL's minibatch loop). Unlike TorchRL's
+    ``ReplayBufferTrainer``, the batch handed on to the next hooks keeps its
+    ``[env, time]`` shape (:class:`EpisodeStats` needs it) and no deprecated stage is used.
+
+    Args:
+        replay_buffer (ReplayBuffer): the buffer, with its ``batch_size`` set.
+    """
+
+    def __init__(self, replay_buffer: ReplayBuffer):
+        self.replay_buffer = replay_buffer
+
+    def extend(self, batch: TensorDictBase) -> None:
+        self.replay_buffer.extend(batch.reshape(-1))
+
+    def sample(self, batch: TensorDictBase) -> TensorDictBase:
+        return self.replay_buffer.sample()
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"replay_buffer": self.replay_buffer.state_dict()}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.replay_buffer.load_state_dict(state_dict["replay_buffer"])
+
+    def register(self, trainer: Trainer, name: str = "replay_buffer") -> None:
+        trainer.register_op("batch_process", self.extend)
+        trainer.register_op("process_optim_batch", self.sample)
+        trainer.register_module(name, self)
+
+
+class EpisodeStats(TrainerHookBase):
+    """Logs the env return and the success of the episodes that ended in a collected batch.
+
+    An episode succeeds if ``success`` was set at any of its steps (Meta-World's
+    convention: the max over the episode). Episodes span batches, so the running max of
+    every env's unfinished episode is carried to the next batch; it is not checkpointed,
+    since a resumed run starts new episodes. Logs the means over the ended episodes
+    (nothing when none ended) and their number, ``train/episodes``.
+
+    Args:
+        return_key (NestedKey, optional): the episode's return so far (``RewardSum``).
+            Defaults to ``("next", "episode_reward")``.
+        success_key (NestedKey, optional): Defaults to ``("next", "success")``.
+        done_key (NestedKey, optional): Defaults to ``("next", "done")``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> stats = EpisodeStats()
+        >>> def batch(success, done):  # one env, four steps, a reward of 1 per step
+        ...     column = lambda values: torch.tensor(values).view(1, 4, 1)
+        ...     return TensorDict(next=TensorDict(success=column(success), done=column(done),
+        ...         episode_reward=column([1.0, 2.0, 1.0, 2.0]), batch_size=[1, 4]), batch_size=[1, 4])
+        >>> stats(batch([0.0, 1.0, 0.0, 0.0], [False] * 4)) is None  # nothing ended yet
+        True
+        >>> stats(batch([0.0] * 4, [False, True, False, True]))  # the first episode had succeeded
+        {'train/episode_return': 2.0, 'train/episode_success': 0.5, 'train/episodes': 2}
+    """
+
+    def __init__(
+        self,
+        return_key: NestedKey = ("next", "episode_reward"),
+        success_key: NestedKey = ("next", "success"),
+        done_key: NestedKey = ("next", "done"),
+    ):
+        self.return_key, self.success_key, self.done_key = return_key, success_key, done_key
+        self._running: torch.Tensor | None = None
+
+    def __call__(self, batch: TensorDictBase) -> dict[str, float] | None:
+        steps = batch.shape[-1]
+        done = batch.get(self.done_key).reshape(-1, steps)
+        success = batch.get(self.success_key).reshape(-1, steps).float()
+        if self._running is None or self._running.shape[0] != done.shape[0]:
+            self._running = torch.zeros(done.shape[0])
+        # Number the episodes of each env within the batch (0 = the one running since an
+        # earlier batch), take the max success of each, then keep the finished ones.
+        episode = done.long().cumsum(-1) - done.long()
+        maxima = torch.zeros(done.shape[0], steps + 1).scatter_reduce(1, episode, success, "amax")
+        maxima[:, 0] = torch.maximum(maxima[:, 0], self._running)
+        ended = done.sum(-1, keepdim=True)
+        self._running = maxima.gather(1, ended).squeeze(1)
+        if not done.any():
+            return None
+        finished = torch.arange(steps + 1) < ended
+        returns = batch.get(self.return_key)[batch.get(self.done_key)]
+        return {
+            "train/episode_return": returns.float().mean().item(),
+            "train/episode_success": maxima[finished].mean().item(),
+            "train/episodes": int(finished.sum()),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        pass
+
+    def register(self, trainer: Trainer, name: str = "episode_stats") -> None:
+        trainer.register_op("pre_steps_log", self)
+        trainer.register_module(name, self)
+
+
+class OptimizationStats(TrainerHookBase):
+    """Logs a batch's mean losses and diagnostics under ``train/``, the learning rate, and frames/s.
+
+    ``time/fps`` is the end-to-end rate (collection and updates) since the previous batch,
+    or since training started for the first one.
+    """
+
+    def __init__(self):
+        self._trainer: Trainer | None = None
+        self._last: tuple[int, float] | None = None
+
+    def start(self) -> None:
+        self._last = (self._trainer.collected_frames, time.perf_counter())
+
+    def __call__(self, optim_steps: int, average_losses: TensorDictBase | None) -> dict[str, float]:
+        frames, now = self._trainer.collected_frames, time.perf_counter()
+        out = {f"train/{key}": value.item() for key, value in (average_losses or {}).items()}
+        out["train/optim_steps"] = optim_steps
+        out["train/lr"] = self._trainer.optimizer.param_groups[0]["lr"]
+        out["time/fps"] = (frames - self._last[0]) / (now - self._last[1])
+        self._last = (frames, now)
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        pass
+
+    def register(self, trainer: Trainer, name: str = "optimization_stats") -> None:
+        self._trainer = trainer
+        trainer.register_op("setup", self.start)
+        trainer.register_op("post_optim_complete_log", self)
+        trainer.register_module(name, self)
+
+
+class Evaluation(TrainerHookBase):
+    """Every ``every_frames`` collected frames, one deterministic episode in each env of ``env``.
+
+    The policy acts with its mode (the mean action of a Gaussian). Logs
+    ``eval/success_rate`` (the fraction of episodes where ``success`` was ever set) and
+    ``eval/return`` (the mean env return, ``episode_reward``). Before each evaluation the
+    state of every ``(source, target)`` module pair in ``sync`` is copied, e.g. the
+    training env's observation statistics into the (frozen) ones of ``env``. With a
+    ``video_env`` (an env ending in a :class:`~torchrl.record.VideoRecorder`), one more
+    episode of at most ``video_steps`` steps is recorded there and dumped to the logger.
+
+    Args:
+        env (EnvBase): the evaluation env, batched: one episode per env.
+        policy (nn.Module): the policy to evaluate (the training policy itself).
+        every_frames (int): frames between two evaluations.
+        max_episode_steps (int): the env's episode length (a rollout stops at it).
+        sync (sequence of (nn.Module, nn.Module), optional): state copied before each evaluation.
+        video_env (EnvBase, optional): where to record a video. Defaults to ``None``.
+        video_steps (int, optional): the length of the video, in steps. Defaults to ``max_episode_steps``.
+    """
+
+    def __init__(
+        self,
+        env: EnvBase,
+        policy: nn.Module,
+        *,
+        every_frames: int,
+        max_episode_steps: int,
+        sync: Sequence[tuple[nn.Module, nn.Module]] = (),
+        video_env: EnvBase | None = None,
+        video_steps: int | None = None,
+    ):
+        if every_frames < 1:
+            raise ValueError(f"every_frames must be >= 1, got {every_frames}")
+        self.env, self.policy, self.every_frames = env, policy, every_frames
+        self.max_episode_steps = max_episode_steps
+        self.sync = list(sync)
+        self.video_env = video_env
+        self.video_steps = max_episode_steps if video_steps is None else video_steps
+        self._trainer: Trainer | None = None
+        self._next_frame = every_frames
+
+    @torch.no_grad()
+    def evaluate(self) -> dict[str, float]:
+        """Run the evaluation episodes now and return the metrics."""
+        for source, target in self.sync:
+            target.load_state_dict(source.state_dict())
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            rollout = self.env.rollout(
+                self.max_episode_steps, self.policy, break_when_any_done=False, break_when_all_done=True
+            )
+            if self.video_env is not None:
+                self.video_env.rollout(self.video_steps, self.policy)
+                self.video_env.transform.dump()
+        steps = rollout.shape[-1]
+        success = rollout.get(("next", "success")).reshape(-1, steps).amax(-1)
+        returns = rollout.get(("next", "episode_reward")).reshape(-1, steps)[:, -1]
+        return {"eval/success_rate": success.mean().item(), "eval/return": returns.mean().item()}
+
+    def __call__(self, batch: TensorDictBase) -> dict[str, float] | None:
+        frames = self._trainer.collected_frames
+        if frames < self._next_frame:
+            return None
+        self._next_frame = (frames // self.every_frames + 1) * self.every_frames
+        return self.evaluate()
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"next_frame": self._next_frame}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self._next_frame = int(state_dict["next_frame"])
+
+    def register(self, trainer: Trainer, name: str = "evaluation") -> None:
+        self._trainer = trainer
+        trainer.register_op("post_steps_log", self)
+        trainer.register_module(name, self)
+
+
+def _drop_rows_after(scalars: Path, frames: int) -> None:
+    """Remove the CSV rows logged after ``frames`` (by a run killed after its last checkpoint)."""
+    for path in scalars.rglob("*.csv"):
+        rows = path.read_text().splitlines(keepends=True)
+        path.write_text("".join(row for row in rows if int(row.split(",", 1)[0]) <= frames))
+
+
+def resume(trainer: Trainer) -> bool:
+    """Restore the newest checkpoint of the Trainer's ``checkpoint_rotation``; ``False`` if there is none.
+
+    Everything the Trainer registered comes back: the policy, critic and loss buffers,
+    the optimizer, the collector (its frame count and the env transforms' statistics,
+    e.g. observation normalisation), every hook with a state (learning-rate schedule,
+    next evaluation), the logger's counters and the RNG states. Tensors are read with
+    ``weights_only=True``. Rows that a CSV logger wrote after the checkpoint are dropped,
+    so no frame is logged twice; envs restart with new episodes.
+    """
+    if trainer.checkpoint_rotation is None or trainer.checkpoint_rotation.latest() is None:
+        return False
+    trainer.load_from_file(trainer.checkpoint_rotation.directory, weights_only=True)
+    if isinstance(trainer.logger, CSVLogger):
+        _drop_rows_after(Path(trainer.logger.experiment.log_dir) / "scalars", trainer.collected_frames)
+    return True

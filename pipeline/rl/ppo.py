@@ -1,0 +1,236 @@
+"""PPO on a Meta-World task, from TorchRL parts on TorchRL's Trainer.
+
+The algorithm and its defaults are CleanRL's ``ppo_continuous_action``
+(configs/train_ppo.yaml); the file follows TorchRL's sota ``ppo_mujoco`` order: env,
+models, collector, buffer, loss, optimiser, logger, then the Trainer and its hooks.
+Where it departs from CleanRL, and why:
+
+- ``env.num_envs`` copies of the task are stepped as one batch (CleanRL steps one): it
+  is faster here, at the same 2048 frames per update.
+- Meta-World ends episodes only by truncation (500 steps). GAE cuts trajectories on
+  ``done`` but zeroes the bootstrap only on ``terminated``, which is never set, so the
+  target of an episode's last step bootstraps from the value of its final state.
+  CleanRL treats truncation as termination.
+- The value loss is TorchRL's squared error, so ``critic_coeff`` is half CleanRL's
+  ``vf_coef`` (CleanRL's loss is ``0.5 * (v - target)**2``).
+- Every ``eval.every_frames`` frames the mean action is evaluated on separate envs.
+
+The run directory holds ``config.yaml`` (the resolved config), ``logs/`` (CSV or
+TensorBoard) and ``checkpoints/``; running the same config again resumes from there.
+"""
+from __future__ import annotations
+
+import functools
+import random
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.checkpoint import Checkpoint, CheckpointRotation
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
+from torchrl.envs import ClipTransform, TransformedEnv, VecNormV2
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+from torchrl.record import PixelRenderTransform, VideoRecorder
+from torchrl.record.loggers import Logger, get_logger
+from torchrl.trainers import DefaultOptimizationStepper, LRSchedulerHook, Trainer
+
+from pipeline.envs import make_batched_env, make_env
+from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, ReplayBufferHook, resume
+from pipeline.rl.models import make_actor, make_critic
+from pipeline.rl.rewards import ReturnScaling, make_reward_transform
+
+__all__ = ["make_ppo_env", "estimate_advantages", "make_ppo_trainer", "train_ppo"]
+
+EVAL_SEED_OFFSET = 10_000  # evaluation envs draw other goals than the training envs
+RESUMABLE_KEYS = {"progress", "collector.total_frames"}  # may change when a run resumes
+
+
+def make_ppo_env(
+    cfg, num_envs: int, seed: int, *, evaluation: bool = False, logger: Logger | None = None
+) -> TransformedEnv:
+    """The env PPO trains on: the batched task, the run's reward, CleanRL's normalisations.
+
+    With ``evaluation=True`` the reward stays the env's and the observation statistics
+    are frozen (:class:`~pipeline.rl.hooks.Evaluation` copies the training env's in).
+    With a ``logger`` it is one env rendered off-screen and recorded to that logger.
+    """
+    task, steps = cfg.env.task, cfg.env.max_episode_steps
+    if logger is None:
+        env = make_batched_env(task, num_envs, seed, num_workers=cfg.env.num_workers, max_episode_steps=steps)
+    else:
+        env = make_env(task, seed, max_episode_steps=steps, render_mode="rgb_array")
+    env.append_transform(ClipTransform(in_keys_inv=["action"], low=-1.0, high=1.0))  # CleanRL's ClipAction
+    reward = None if evaluation else make_reward_transform(cfg.reward, task=task, seed=seed)
+    if reward is not None:
+        env.append_transform(reward)
+    if cfg.env.normalize_observations:
+        # decay=1: statistics over all observations so far, as gymnasium's NormalizeObservation.
+        obs_norm = VecNormV2(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)
+        env.append_transform(obs_norm.freeze() if evaluation else obs_norm)
+        env.append_transform(ClipTransform(in_keys=["observation"], low=-cfg.env.clip, high=cfg.env.clip))
+    if cfg.env.normalize_rewards and not evaluation:
+        env.append_transform(ReturnScaling(gamma=cfg.loss.gamma))
+        env.append_transform(ClipTransform(in_keys=["reward"], low=-cfg.env.clip, high=cfg.env.clip))
+    if logger is not None:
+        env.append_transform(PixelRenderTransform())
+        env.append_transform(VideoRecorder(logger, tag="eval/video", in_keys=["pixels"]))
+    return env
+
+
+@torch.no_grad()
+def estimate_advantages(batch: TensorDictBase, critic: TensorDictModuleBase, gae: GAE) -> TensorDictBase:
+    """Add ``state_value``, ``advantage`` and ``value_target`` to a collected ``[env, time]`` batch.
+
+    Once per batch, before the epochs, as CleanRL does; ``state_value`` stays in the
+    batch as the old value that the clipped value loss needs (CleanRL's ``b_values``).
+    The critic also values every next state, from which GAE bootstraps wherever
+    ``terminated`` is not set, truncated last steps included.
+    """
+    critic(batch)
+    critic(batch.get("next"))
+    return gae(batch)
+
+
+def _obs_norm(env: TransformedEnv) -> VecNormV2:
+    return next(t for t in env.transform if isinstance(t, VecNormV2))
+
+
+def make_ppo_trainer(cfg) -> Trainer:
+    """Assemble PPO for ``cfg`` (a :class:`~pipeline.config.TrainPPOConfig`); resume ``cfg.run_dir`` if it has a checkpoint."""
+    # ---- seeding: the same seed gives the same networks, goals, actions and minibatches
+    random.seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.num_threads)
+    run_dir = Path(cfg.run_dir)
+
+    # ---- env
+    env = make_ppo_env(cfg, cfg.env.num_envs, cfg.seed)
+    observation_dim = env.observation_spec["observation"].shape[-1]
+
+    # ---- models: separate 64-64 tanh actor and critic, state-independent log-std
+    actor = make_actor(
+        observation_dim, env.action_spec_unbatched, cfg.model.hidden_sizes, cfg.model.activation,
+        cfg.model.distribution, cfg.model.init_log_std,
+    )
+    critic = make_critic(observation_dim, cfg.model.hidden_sizes, cfg.model.activation)
+
+    # ---- collector: 2048 frames per batch, sampled actions
+    collector = Collector(
+        env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=cfg.collector.total_frames
+    )
+
+    # ---- buffer: one batch, minibatches drawn without replacement (a fresh order every epoch)
+    minibatch_size = cfg.collector.frames_per_batch // cfg.optim.num_minibatches
+    buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.collector.frames_per_batch),
+        sampler=SamplerWithoutReplacement(),
+        batch_size=minibatch_size,
+    )
+
+    # ---- loss: clipped surrogate + clipped value loss; GAE bootstraps on truncation
+    loss = ClipPPOLoss(
+        actor,
+        critic,
+        clip_epsilon=cfg.loss.clip_epsilon,
+        clip_value=cfg.loss.clip_value,
+        entropy_coeff=cfg.loss.entropy_coef,
+        critic_coeff=cfg.loss.value_coef / 2,  # CleanRL's value loss is 0.5 * squared error
+        loss_critic_type="l2",
+        normalize_advantage=cfg.loss.normalize_advantage,
+    )
+    gae = GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda, value_network=None)  # reads the values estimate_advantages adds
+
+    # ---- optimiser: one Adam over actor and critic, learning rate annealed linearly to 0
+    optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps)
+    num_batches = -(-cfg.collector.total_frames // cfg.collector.frames_per_batch)
+
+    # ---- logger: train/*, eval/*, time/* against frames
+    logger = get_logger(cfg.logger.backend, logger_name=str(run_dir), experiment_name="logs")
+
+    # ---- trainer: per batch, GAE once -> num_epochs x num_minibatches clipped-gradient steps
+    trainer = Trainer(
+        collector=collector,
+        total_frames=cfg.collector.total_frames,
+        frame_skip=1,
+        optim_steps_per_batch=cfg.optim.num_minibatches,
+        num_epochs=cfg.optim.num_epochs,
+        loss_module=loss,
+        optimizer=optimizer,
+        optimization_stepper=DefaultOptimizationStepper(),
+        clip_grad_norm=True,
+        clip_norm=cfg.optim.max_grad_norm,
+        logger=logger,
+        log_interval=0,  # every metric at every batch
+        progress_bar=cfg.progress,
+        checkpoint=Checkpoint(),
+        checkpoint_rotation=CheckpointRotation(run_dir / "checkpoints", keep_last=cfg.checkpoint.keep_last),
+        save_trainer_interval=cfg.checkpoint.every_frames,
+        auto_log_optim_steps=False,  # OptimizationStats logs them under train/
+    )
+    trainer.register_op("batch_process", functools.partial(estimate_advantages, critic=critic, gae=gae))  # before the buffer copies it
+    ReplayBufferHook(buffer).register(trainer)
+    EpisodeStats().register(trainer)
+    OptimizationStats().register(trainer)
+    if cfg.optim.anneal_lr:
+        LRSchedulerHook(torch.optim.lr_scheduler.LambdaLR(optimizer, lambda batch: 1 - batch / num_batches)).register(trainer)
+    if cfg.eval.every_frames:
+        eval_env = make_ppo_env(cfg, cfg.eval.num_episodes, cfg.seed + EVAL_SEED_OFFSET, evaluation=True)
+        video_env = None
+        if cfg.eval.video:
+            video_env = make_ppo_env(cfg, 1, cfg.seed + EVAL_SEED_OFFSET, evaluation=True, logger=logger)
+        sync = [
+            (_obs_norm(env), _obs_norm(target))
+            for target in (eval_env, video_env)
+            if target is not None and cfg.env.normalize_observations
+        ]
+        Evaluation(
+            eval_env, actor, every_frames=cfg.eval.every_frames, max_episode_steps=cfg.env.max_episode_steps,
+            sync=sync, video_env=video_env, video_steps=cfg.eval.video_steps,
+        ).register(trainer)
+    resume(trainer)
+    return trainer
+
+
+def _flat(cfg) -> dict:
+    return dict(_items(OmegaConf.to_container(OmegaConf.structured(cfg))))
+
+
+def _items(tree: dict, prefix: str = ""):
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            yield from _items(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", value
+
+
+def _claim_run_dir(cfg) -> None:
+    """Write ``config.yaml`` in a new run dir; refuse one holding a run of other settings."""
+    path = Path(cfg.run_dir) / "config.yaml"
+    if path.exists():
+        saved, current = dict(_items(OmegaConf.to_container(OmegaConf.load(path)))), _flat(cfg)
+        changed = sorted(k for k in saved.keys() | current.keys() if saved.get(k) != current.get(k) and k not in RESUMABLE_KEYS)
+        if changed:
+            raise ValueError(
+                f"{cfg.run_dir} holds a run with other settings ({', '.join(changed)}); resume it with those or pick another run_dir"
+            )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg)))
+
+
+def train_ppo(cfg) -> Trainer:
+    """Train PPO from ``cfg`` in ``cfg.run_dir``, resuming the run there; returns the finished Trainer.
+
+    SIGINT/SIGTERM stop it after the current batch with a checkpoint, so that the same
+    call resumes it.
+    """
+    _claim_run_dir(cfg)
+    trainer = make_ppo_trainer(cfg)
+    with trainer.stop_on_signal():
+        trainer.train()
+    return trainer
