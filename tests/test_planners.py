@@ -5,7 +5,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from pipeline.io import load_safetensors, save_safetensors
 from pipeline.planners import MeanPath, Retrieval, SequenceModel, demo_statistics, episode_states
+from pipeline.planners.sequence_model import SEQUENCE_MODEL_SCHEMA
 
 
 def lines(*slopes: float, length: int = 5) -> torch.Tensor:
@@ -153,7 +155,8 @@ def test_sequence_model_save_load_round_trip(tmp_path):
     model, _ = fitted_line_model()
     path = tmp_path / "planner.safetensors"
     model.save(path)
-    assert json.loads(path.with_suffix(".json").read_text()) == {
+    _, metadata = load_safetensors(path, SEQUENCE_MODEL_SCHEMA)
+    assert json.loads(metadata["hyperparameters"]) == {
         "state_dim": 1,
         "horizon": 2,
         "history_length": 2,
@@ -173,13 +176,16 @@ def test_sequence_model_corrupt_files_give_one_line_errors(tmp_path):
     with pytest.raises(ValueError, match=r"cannot load a SequenceModel from .*planner\.safetensors") as error:
         SequenceModel.load(path)
     assert "\n" not in str(error.value)
-    model.save(path)
-    path.with_suffix(".json").write_text('{"state_dim": 1, "horizon": 2, "history_length": 2, "hidden_sizes": [32]}')
+    wrong = {"state_dim": 1, "horizon": 2, "history_length": 2, "hidden_sizes": [32]}
+    save_safetensors(path, model.state_dict(), {"schema": SEQUENCE_MODEL_SCHEMA, "hyperparameters": json.dumps(wrong)})
     with pytest.raises(ValueError, match="size mismatch") as error:
         SequenceModel.load(path)
     assert "\n" not in str(error.value)
-    path.with_suffix(".json").write_text("{not json")
+    save_safetensors(path, model.state_dict(), {"schema": SEQUENCE_MODEL_SCHEMA, "hyperparameters": "{not json"})
     with pytest.raises(ValueError, match="cannot load a SequenceModel"):
+        SequenceModel.load(path)
+    save_safetensors(path, model.state_dict(), {"schema": "rewardpipe.queries.v1"})
+    with pytest.raises(ValueError, match="has schema 'rewardpipe.queries.v1'"):
         SequenceModel.load(path)
     with pytest.raises(ValueError, match=r"path must end in \.safetensors, got '.*planner\.pt'"):
         model.save(tmp_path / "planner.pt")

@@ -6,8 +6,6 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
 from torch import nn
 from torchrl.modules import MLP
 
@@ -19,8 +17,11 @@ from pipeline.planners.base import (
     successor_indices,
     window_indices,
 )
+from pipeline.io import load_safetensors, save_safetensors
 
-__all__ = ["SequenceModel"]
+__all__ = ["SequenceModel", "SEQUENCE_MODEL_SCHEMA"]
+
+SEQUENCE_MODEL_SCHEMA = "rewardpipe.sequence_model.v1"
 
 
 class SequenceModel(Planner):
@@ -158,24 +159,24 @@ class SequenceModel(Planner):
         self.eval()
         return losses
 
-    def save(self, path: str | Path) -> None:
-        """Write weights and statistics to ``path`` (``.safetensors``), :meth:`hyperparameters` to ``.json``."""
+    def save(self, path: str | Path) -> Path:
+        """Write weights, statistics and :meth:`hyperparameters` to one safetensors file, atomically."""
         path = Path(path)
         if path.suffix != ".safetensors":
             raise ValueError(f"path must end in .safetensors, got {str(path)!r}")
-        save_file({name: tensor.contiguous() for name, tensor in self.state_dict().items()}, path)
-        path.with_suffix(".json").write_text(json.dumps(self.hyperparameters()))
+        metadata = {"schema": SEQUENCE_MODEL_SCHEMA, "hyperparameters": json.dumps(self.hyperparameters())}
+        return save_safetensors(path, self.state_dict(), metadata)
 
     @classmethod
     def load(cls, path: str | Path) -> SequenceModel:
-        """Read a model written by :meth:`save`; no code is executed (safetensors and json only)."""
-        path = Path(path)
+        """Read a model written by :meth:`save`; no code is executed (safetensors only)."""
         try:
-            model = cls(**json.loads(path.with_suffix(".json").read_text()))
-            model.load_state_dict(load_file(path))
-        except (SafetensorError, json.JSONDecodeError, TypeError, ValueError, RuntimeError, KeyError) as error:
+            state, metadata = load_safetensors(path, SEQUENCE_MODEL_SCHEMA)
+            model = cls(**json.loads(metadata["hyperparameters"]))
+            model.load_state_dict(state)
+        except (json.JSONDecodeError, TypeError, ValueError, RuntimeError, KeyError) as error:
             reason = " ".join(str(error).split()) or type(error).__name__
-            raise ValueError(f"cannot load a SequenceModel from {str(path)!r}: {reason}") from error
+            raise ValueError(f"cannot load a SequenceModel from {str(path)!r}: {reason}") from None
         return model.eval()
 
     def extra_repr(self) -> str:

@@ -156,7 +156,7 @@ class OptimizationStats(TrainerHookBase):
 
     def __call__(self, optim_steps: int, average_losses: TensorDictBase | None) -> dict[str, float]:
         frames, now = self._trainer.collected_frames, time.perf_counter()
-        out = {f"train/{key}": value.item() for key, value in (average_losses or {}).items()}
+        out = {f"train/{key}": value.item() for key, value in average_losses.items()}
         out["train/optim_steps"] = optim_steps
         out["train/lr"] = self._trainer.optimizer.param_groups[0]["lr"]
         out["time/fps"] = (frames - self._last[0]) / (now - self._last[1])
