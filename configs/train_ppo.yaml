@@ -15,7 +15,7 @@ env:
   num_envs: 8             # envs stepped as one batch (CleanRL: 1; 8 is faster here at the same frames per batch)
   num_workers: 1          # processes the envs are spread over (must divide num_envs)
   max_episode_steps: 500  # Meta-World truncates at 500; episodes never terminate
-  normalize_observations: true  # running mean/std of observations, infinite memory (CleanRL: NormalizeObservation)
+  normalize_observations: true  # standardise observations by their running mean/std, all frames so far (CleanRL: NormalizeObservation)
   normalize_rewards: true       # reward / std of the discounted return (CleanRL: NormalizeReward)
   clip: 10.0              # normalised observations and rewards are clipped to [-clip, clip] (CleanRL: 10)
 

@@ -181,6 +181,14 @@ class DemoPlanner(Planner):
         super().__init__(*demo_statistics(demos), horizon, history_length)
         self.register_buffer("demos", demos.clone())
         self.register_buffer("_windows", window_indices(demos.shape[1], history_length), persistent=False)
+        self._refresh_search_cache()
+        self.register_load_state_dict_post_hook(lambda module, _: module._refresh_search_cache())
+
+    def _refresh_search_cache(self) -> None:
+        """Normalised demo states and their squared norms, computed once, not per step."""
+        flat = self.normalize(self.demos).reshape(-1, self.state_dim)
+        self.register_buffer("_flat_demos_t", flat.T.contiguous(), persistent=False)
+        self.register_buffer("_flat_demo_sq_norms", flat.square().sum(-1), persistent=False)
 
     @classmethod
     def from_episodes(cls, episodes: TensorDictBase, **kwargs) -> DemoPlanner:
@@ -200,10 +208,13 @@ class DemoPlanner(Planner):
     def _window_distances(self, history: torch.Tensor) -> torch.Tensor:
         """``[B, N, T]`` squared distance of each ``[B, H, D]`` history to each demo window."""
         batch, length = history.shape[0], self.demo_length
-        demos = self.normalize(self.demos).reshape(-1, self.state_dim)
         queries = self.normalize(history).reshape(-1, self.state_dim)
-        per_state = torch.cdist(queries, demos).square()
+        # |q - d|^2 = |q|^2 + |d|^2 - 2 q.d as one matrix product (the cost of a step).
+        per_state = torch.addmm(self._flat_demo_sq_norms, queries, self._flat_demos_t, alpha=-2.0)
+        per_state = per_state.add_(queries.square().sum(-1, keepdim=True)).clamp_min_(0.0)
         per_state = per_state.reshape(batch, self.history_length, self.num_demos, length)
+        if self.history_length == 1:
+            return per_state[:, 0]
         index = self._windows.T.reshape(1, self.history_length, 1, length)
         return per_state.gather(-1, index.expand_as(per_state)).sum(1)
 

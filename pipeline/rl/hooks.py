@@ -6,6 +6,8 @@ count, under ``train/``, ``eval/`` and ``time/``:
 
 - :class:`ReplayBufferHook`: ``batch_process`` puts the collected batch in a replay
   buffer, ``process_optim_batch`` samples each optimisation step's minibatch;
+- :class:`ObservationStatsHook`: ``post_steps``, adds the batch's observations to the
+  networks' :class:`~pipeline.rl.models.RunningNorm` once the batch is learnt from;
 - :class:`EpisodeStats`: ``pre_steps_log``, the env return and success of the episodes
   that ended in the batch (``train/episode_return``, ``train/episode_success``);
 - :class:`OptimizationStats`: ``post_optim_complete_log``, the batch's mean losses
@@ -17,7 +19,6 @@ count, under ``train/``, ``eval/`` and ``time/``:
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +31,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers.csv import CSVLogger
 from torchrl.trainers import Trainer, TrainerHookBase
 
-__all__ = ["ReplayBufferHook", "EpisodeStats", "OptimizationStats", "Evaluation", "resume"]
+from pipeline.rl.models import RunningNorm
+
+__all__ = ["ReplayBufferHook", "ObservationStatsHook", "EpisodeStats", "OptimizationStats", "Evaluation", "resume"]
 
 
 class ReplayBufferHook(TrainerHookBase):
@@ -65,6 +68,41 @@ class ReplayBufferHook(TrainerHookBase):
     def register(self, trainer: Trainer, name: str = "replay_buffer") -> None:
         trainer.register_op("batch_process", self.extend)
         trainer.register_op("process_optim_batch", self.sample)
+        trainer.register_module(name, self)
+
+
+class ObservationStatsHook(TrainerHookBase):
+    """Updates an observation normaliser with each collected batch, after that batch's optimisation steps.
+
+    Updating after the steps keeps the normalisation that produced the batch's actions
+    (and their stored log-probabilities) fixed while PPO learns from them. The
+    statistics themselves are buffers of the policy, checkpointed with it.
+
+    Args:
+        obs_norm (RunningNorm): the normaliser shared by the networks.
+        key (NestedKey, optional): the observations. Defaults to ``"observation"``.
+    """
+
+    def __init__(self, obs_norm: RunningNorm, key: NestedKey = "observation"):
+        self.obs_norm, self.key = obs_norm, key
+        self._observations: torch.Tensor | None = None
+
+    def keep(self, batch: TensorDictBase) -> None:
+        self._observations = batch.get(self.key)
+
+    def update(self) -> None:
+        self.obs_norm.update(self._observations)
+        self._observations = None
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        pass
+
+    def register(self, trainer: Trainer, name: str = "observation_stats") -> None:
+        trainer.register_op("batch_process", self.keep)
+        trainer.register_op("post_steps", self.update)
         trainer.register_module(name, self)
 
 
@@ -181,18 +219,15 @@ class Evaluation(TrainerHookBase):
 
     The policy acts with its mode (the mean action of a Gaussian). Logs
     ``eval/success_rate`` (the fraction of episodes where ``success`` was ever set) and
-    ``eval/return`` (the mean env return, ``episode_reward``). Before each evaluation the
-    state of every ``(source, target)`` module pair in ``sync`` is copied, e.g. the
-    training env's observation statistics into the (frozen) ones of ``env``. With a
-    ``video_env`` (an env ending in a :class:`~torchrl.record.VideoRecorder`), one more
-    episode of at most ``video_steps`` steps is recorded there and dumped to the logger.
+    ``eval/return`` (the mean env return, ``episode_reward``). With a ``video_env`` (an
+    env ending in a :class:`~torchrl.record.VideoRecorder`), one more episode of at most
+    ``video_steps`` steps is recorded there and dumped to the logger.
 
     Args:
         env (EnvBase): the evaluation env, batched: one episode per env.
         policy (nn.Module): the policy to evaluate (the training policy itself).
         every_frames (int): frames between two evaluations.
         max_episode_steps (int): the env's episode length (a rollout stops at it).
-        sync (sequence of (nn.Module, nn.Module), optional): state copied before each evaluation.
         video_env (EnvBase, optional): where to record a video. Defaults to ``None``.
         video_steps (int, optional): the length of the video, in steps. Defaults to ``max_episode_steps``.
     """
@@ -204,7 +239,6 @@ class Evaluation(TrainerHookBase):
         *,
         every_frames: int,
         max_episode_steps: int,
-        sync: Sequence[tuple[nn.Module, nn.Module]] = (),
         video_env: EnvBase | None = None,
         video_steps: int | None = None,
     ):
@@ -212,7 +246,6 @@ class Evaluation(TrainerHookBase):
             raise ValueError(f"every_frames must be >= 1, got {every_frames}")
         self.env, self.policy, self.every_frames = env, policy, every_frames
         self.max_episode_steps = max_episode_steps
-        self.sync = list(sync)
         self.video_env = video_env
         self.video_steps = max_episode_steps if video_steps is None else video_steps
         self._trainer: Trainer | None = None
@@ -221,8 +254,6 @@ class Evaluation(TrainerHookBase):
     @torch.no_grad()
     def evaluate(self) -> dict[str, float]:
         """Run the evaluation episodes now and return the metrics."""
-        for source, target in self.sync:
-            target.load_state_dict(source.state_dict())
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             rollout = self.env.rollout(
                 self.max_episode_steps, self.policy, break_when_any_done=False, break_when_all_done=True

@@ -5,7 +5,8 @@ initialisation (gain sqrt(2) in hidden layers, 0.01 on the action mean, 1 on the
 and a Gaussian policy whose log-std is one learned vector that does not depend on the
 state. The same networks are built here as a :class:`~torchrl.modules.ProbabilisticActor`
 (``observation`` -> ``loc``, ``scale`` -> ``action``, ``action_log_prob``) and a
-:class:`~torchrl.modules.ValueOperator` (``observation`` -> ``state_value``).
+:class:`~torchrl.modules.ValueOperator` (``observation`` -> ``state_value``), both
+optionally behind one shared :class:`RunningNorm` (CleanRL's observation normalisation).
 """
 from __future__ import annotations
 
@@ -18,12 +19,71 @@ from torch import nn
 from torchrl.data import TensorSpec
 from torchrl.modules import IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 
-__all__ = ["ACTIVATIONS", "DISTRIBUTIONS", "make_actor", "make_critic"]
+__all__ = ["ACTIVATIONS", "DISTRIBUTIONS", "RunningNorm", "make_actor", "make_critic"]
 
 #: activation name in the config -> module class.
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 #: ``normal``: CleanRL's Gaussian, actions clipped by the env; ``tanh_normal``: squashed into the bounds.
 DISTRIBUTIONS = ("normal", "tanh_normal")
+
+
+class RunningNorm(nn.Module):
+    """Standardises inputs by the running mean and variance of all that :meth:`update` saw, then clips.
+
+    This is gymnasium's ``NormalizeObservation`` (CleanRL wraps its envs in it) as the
+    first layer of the networks: the statistics are buffers of the policy, so
+    checkpoints carry them and evaluation envs need no copy of them. They change only
+    through :meth:`update`, which the trainer calls once per batch after the batch's
+    optimisation steps, so the log-probabilities of a batch's actions are recomputed
+    under the statistics that produced them. The update is the float64 parallel
+    (Chan et al.) one of gymnasium's ``RunningMeanStd``: no negative variance from
+    round-off on near-constant coordinates (``E[x^2] - E[x]^2`` in float32, as in
+    TorchRL's ``VecNormV2``, gives NaN on some of Meta-World's).
+
+    Args:
+        shape (int or tuple of int): the shape of one input (its trailing dimensions).
+        clip (float, optional): outputs are clipped to ``[-clip, clip]``. Defaults to ``None`` (no clip).
+        epsilon (float, optional): added to the variance. Defaults to ``1e-8``.
+
+    Examples:
+        >>> import torch
+        >>> norm = RunningNorm(2, clip=10.0)
+        >>> norm.update(torch.tensor([[1.0, 5.0], [3.0, 5.0]]))
+        >>> norm.mean, norm.var  # gymnasium's prior (count 1e-4 at mean 0, variance 1) barely shows
+        (tensor([1.9999, 4.9998], dtype=torch.float64), tensor([1.0002, 0.0013], dtype=torch.float64))
+        >>> norm(torch.tensor([3.0, 5.0]))
+        tensor([1.0000, 0.0069])
+    """
+
+    def __init__(self, shape: int | tuple[int, ...], clip: float | None = None, epsilon: float = 1e-8):
+        super().__init__()
+        self.shape = torch.Size([shape] if isinstance(shape, int) else shape)
+        self.clip, self.epsilon = clip, epsilon
+        # gymnasium's RunningMeanStd starts from count 1e-4, mean 0, variance 1.
+        self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
+        self.register_buffer("mean", torch.zeros(self.shape, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(self.shape, dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        """Add the samples ``x`` (shape ``[..., *shape]``) to the statistics, in place."""
+        x = x.detach().to(torch.float64).reshape(-1, *self.shape)
+        batch_mean, batch_var, batch_count = x.mean(0), x.var(0, correction=0), x.shape[0]
+        delta = batch_mean - self.mean
+        total = self.count + batch_count
+        m2 = self.var * self.count + batch_var * batch_count + delta.square() * self.count * batch_count / total
+        self.mean.add_(delta * batch_count / total)
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
+
+    @property
+    def scale(self) -> torch.Tensor:
+        """``sqrt(var + epsilon)``, float64."""
+        return (self.var + self.epsilon).sqrt()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out = ((x - self.mean) / self.scale).to(x.dtype)
+        return out if self.clip is None else out.clamp(-self.clip, self.clip)
 
 
 def _mlp(in_features: int, out_features: int, hidden_sizes: Sequence[int], activation: str, out_gain: float) -> nn.Sequential:
@@ -49,6 +109,7 @@ def make_actor(
     activation: str = "tanh",
     distribution: str = "normal",
     init_log_std: float = 0.0,
+    obs_norm: RunningNorm | None = None,
 ) -> ProbabilisticActor:
     """A Gaussian policy with a state-independent log-std, as in CleanRL.
 
@@ -59,6 +120,7 @@ def make_actor(
         activation (str, optional): one of :data:`ACTIVATIONS`. Defaults to ``"tanh"``.
         distribution (str, optional): one of :data:`DISTRIBUTIONS`. Defaults to ``"normal"``.
         init_log_std (float, optional): initial log-std of every action dimension. Defaults to ``0.0``.
+        obs_norm (RunningNorm, optional): the observation normalisation in front of the MLP. Defaults to ``None``.
 
     Examples:
         >>> import torch
@@ -71,6 +133,7 @@ def make_actor(
     """
     action_dim = action_spec.shape[-1]
     net = nn.Sequential(
+        obs_norm or nn.Identity(),
         _mlp(observation_dim, action_dim, hidden_sizes, activation, out_gain=0.01),
         AddStateIndependentNormalScale(action_dim, init_value=init_log_std),
     )
@@ -90,8 +153,15 @@ def make_actor(
     )
 
 
-def make_critic(observation_dim: int, hidden_sizes: Sequence[int] = (64, 64), activation: str = "tanh") -> ValueOperator:
+def make_critic(
+    observation_dim: int,
+    hidden_sizes: Sequence[int] = (64, 64),
+    activation: str = "tanh",
+    obs_norm: RunningNorm | None = None,
+) -> ValueOperator:
     """A state-value MLP (``observation`` -> ``state_value``), separate from the actor as in CleanRL.
+
+    Pass the actor's ``obs_norm`` to share its statistics.
 
     Examples:
         >>> import torch
@@ -100,4 +170,5 @@ def make_critic(observation_dim: int, hidden_sizes: Sequence[int] = (64, 64), ac
         >>> critic(TensorDict(observation=torch.zeros(3, 39), batch_size=[3]))["state_value"].shape
         torch.Size([3, 1])
     """
-    return ValueOperator(_mlp(observation_dim, 1, hidden_sizes, activation, out_gain=1.0), in_keys=["observation"])
+    net = nn.Sequential(obs_norm or nn.Identity(), _mlp(observation_dim, 1, hidden_sizes, activation, out_gain=1.0))
+    return ValueOperator(net, in_keys=["observation"])

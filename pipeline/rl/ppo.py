@@ -13,6 +13,9 @@ Where it departs from CleanRL, and why:
   CleanRL treats truncation as termination.
 - The value loss is TorchRL's squared error, so ``critic_coeff`` is half CleanRL's
   ``vf_coef`` (CleanRL's loss is ``0.5 * (v - target)**2``).
+- Observations are normalised by the networks' first layer rather than by an env
+  wrapper (same statistics as CleanRL's ``NormalizeObservation``): the statistics go
+  with the policy, into checkpoints and evaluation envs; see ``RunningNorm``.
 - Every ``eval.every_frames`` frames the mean action is evaluated on separate envs.
 
 The run directory holds ``config.yaml`` (the resolved config), ``logs/`` (CSV or
@@ -32,7 +35,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.checkpoint import Checkpoint, CheckpointRotation
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
-from torchrl.envs import ClipTransform, TransformedEnv, VecNormV2
+from torchrl.envs import ClipTransform, TransformedEnv
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 from torchrl.record import PixelRenderTransform, VideoRecorder
@@ -40,8 +43,15 @@ from torchrl.record.loggers import Logger, get_logger
 from torchrl.trainers import DefaultOptimizationStepper, LRSchedulerHook, Trainer
 
 from pipeline.envs import make_batched_env, make_env
-from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, ReplayBufferHook, resume
-from pipeline.rl.models import make_actor, make_critic
+from pipeline.rl.hooks import (
+    EpisodeStats,
+    Evaluation,
+    ObservationStatsHook,
+    OptimizationStats,
+    ReplayBufferHook,
+    resume,
+)
+from pipeline.rl.models import RunningNorm, make_actor, make_critic
 from pipeline.rl.rewards import ReturnScaling, make_reward_transform
 
 __all__ = ["make_ppo_env", "estimate_advantages", "make_ppo_trainer", "train_ppo"]
@@ -53,11 +63,11 @@ RESUMABLE_KEYS = {"progress", "collector.total_frames"}  # may change when a run
 def make_ppo_env(
     cfg, num_envs: int, seed: int, *, evaluation: bool = False, logger: Logger | None = None
 ) -> TransformedEnv:
-    """The env PPO trains on: the batched task, the run's reward, CleanRL's normalisations.
+    """The env PPO trains on: the batched task, the run's reward, CleanRL's reward scaling.
 
-    With ``evaluation=True`` the reward stays the env's and the observation statistics
-    are frozen (:class:`~pipeline.rl.hooks.Evaluation` copies the training env's in).
-    With a ``logger`` it is one env rendered off-screen and recorded to that logger.
+    With ``evaluation=True`` the reward stays the env's. With a ``logger`` it is one env
+    rendered off-screen and recorded to that logger. Observations stay raw: their
+    normalisation is the networks' first layer (:class:`~pipeline.rl.models.RunningNorm`).
     """
     task, steps = cfg.env.task, cfg.env.max_episode_steps
     if logger is None:
@@ -68,11 +78,6 @@ def make_ppo_env(
     reward = None if evaluation else make_reward_transform(cfg.reward, task=task, seed=seed)
     if reward is not None:
         env.append_transform(reward)
-    if cfg.env.normalize_observations:
-        # decay=1: statistics over all observations so far, as gymnasium's NormalizeObservation.
-        obs_norm = VecNormV2(in_keys=["observation"], decay=1.0, reduce_batch_dims=True)
-        env.append_transform(obs_norm.freeze() if evaluation else obs_norm)
-        env.append_transform(ClipTransform(in_keys=["observation"], low=-cfg.env.clip, high=cfg.env.clip))
     if cfg.env.normalize_rewards and not evaluation:
         env.append_transform(ReturnScaling(gamma=cfg.loss.gamma))
         env.append_transform(ClipTransform(in_keys=["reward"], low=-cfg.env.clip, high=cfg.env.clip))
@@ -96,10 +101,6 @@ def estimate_advantages(batch: TensorDictBase, critic: TensorDictModuleBase, gae
     return gae(batch)
 
 
-def _obs_norm(env: TransformedEnv) -> VecNormV2:
-    return next(t for t in env.transform if isinstance(t, VecNormV2))
-
-
 def make_ppo_trainer(cfg) -> Trainer:
     """Assemble PPO for ``cfg`` (a :class:`~pipeline.config.TrainPPOConfig`); resume ``cfg.run_dir`` if it has a checkpoint."""
     # ---- seeding: the same seed gives the same networks, goals, actions and minibatches
@@ -113,12 +114,13 @@ def make_ppo_trainer(cfg) -> Trainer:
     env = make_ppo_env(cfg, cfg.env.num_envs, cfg.seed)
     observation_dim = env.observation_spec["observation"].shape[-1]
 
-    # ---- models: separate 64-64 tanh actor and critic, state-independent log-std
+    # ---- models: separate 64-64 tanh actor and critic behind one observation normaliser
+    obs_norm = RunningNorm(observation_dim, clip=cfg.env.clip) if cfg.env.normalize_observations else None
     actor = make_actor(
         observation_dim, env.action_spec_unbatched, cfg.model.hidden_sizes, cfg.model.activation,
-        cfg.model.distribution, cfg.model.init_log_std,
+        cfg.model.distribution, cfg.model.init_log_std, obs_norm,
     )
-    critic = make_critic(observation_dim, cfg.model.hidden_sizes, cfg.model.activation)
+    critic = make_critic(observation_dim, cfg.model.hidden_sizes, cfg.model.activation, obs_norm)
 
     # ---- collector: 2048 frames per batch, sampled actions
     collector = Collector(
@@ -175,6 +177,8 @@ def make_ppo_trainer(cfg) -> Trainer:
     )
     trainer.register_op("batch_process", functools.partial(estimate_advantages, critic=critic, gae=gae))  # before the buffer copies it
     ReplayBufferHook(buffer).register(trainer)
+    if obs_norm is not None:
+        ObservationStatsHook(obs_norm).register(trainer)
     EpisodeStats().register(trainer)
     OptimizationStats().register(trainer)
     if cfg.optim.anneal_lr:
@@ -184,14 +188,9 @@ def make_ppo_trainer(cfg) -> Trainer:
         video_env = None
         if cfg.eval.video:
             video_env = make_ppo_env(cfg, 1, cfg.seed + EVAL_SEED_OFFSET, evaluation=True, logger=logger)
-        sync = [
-            (_obs_norm(env), _obs_norm(target))
-            for target in (eval_env, video_env)
-            if target is not None and cfg.env.normalize_observations
-        ]
         Evaluation(
             eval_env, actor, every_frames=cfg.eval.every_frames, max_episode_steps=cfg.env.max_episode_steps,
-            sync=sync, video_env=video_env, video_steps=cfg.eval.video_steps,
+            video_env=video_env, video_steps=cfg.eval.video_steps,
         ).register(trainer)
     resume(trainer)
     return trainer

@@ -14,6 +14,8 @@ import torch
 from tensordict import NestedKey, TensorDictBase
 from torchrl.envs.transforms import Transform
 
+from pipeline.rl.models import RunningNorm
+
 __all__ = ["REWARD_KINDS", "check_reward_kind", "make_reward_transform", "ReturnScaling"]
 
 
@@ -61,9 +63,9 @@ class ReturnScaling(Transform):
     keeps value targets near unit scale whatever the reward's scale (Meta-World pays up
     to 10 per step), so one set of PPO hyperparameters fits every reward kind. The
     return of each env accumulates as ``G = gamma * G * (1 - terminated) + r`` (so
-    truncation does not restart it, as in gymnasium); the mean/variance of ``G`` over
-    all envs and steps are float64 buffers, carried by ``state_dict``. The reward is
-    not centred (see openai/baselines#538).
+    truncation does not restart it, as in gymnasium); the running variance of ``G``
+    over all envs and steps (a :class:`~pipeline.rl.models.RunningNorm`) is carried by
+    ``state_dict``. The reward is not centred (see openai/baselines#538).
 
     Args:
         gamma (float): the discount of the return, the learner's ``gamma``.
@@ -76,7 +78,7 @@ class ReturnScaling(Transform):
         >>> env = make_batched_env("reach-v3", num_envs=2, seed=0).append_transform(ReturnScaling(gamma=0.99))
         >>> td = env.rollout(3)
         >>> scaling = env.transform[-1]
-        >>> round(scaling.count.item()), scaling.discounted_return.shape  # 3 steps of 2 envs
+        >>> round(scaling.return_stats.count.item()), scaling.discounted_return.shape  # 3 steps of 2 envs
         (6, torch.Size([2, 1]))
     """
 
@@ -92,23 +94,9 @@ class ReturnScaling(Transform):
         in_keys = ["reward"] if in_keys is None else list(in_keys)
         super().__init__(in_keys=in_keys, out_keys=list(in_keys) if out_keys is None else list(out_keys))
         self.gamma = gamma
-        self.epsilon = epsilon
-        # gymnasium's RunningMeanStd starts from count 1e-4, mean 0, variance 1.
-        self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
-        self.register_buffer("mean", torch.tensor(0.0, dtype=torch.float64))
-        self.register_buffer("var", torch.tensor(1.0, dtype=torch.float64))
+        self.return_stats = RunningNorm((), epsilon=epsilon)
         # Episode state, like the env's own: not saved (a resumed run starts new episodes).
         self.register_buffer("discounted_return", None, persistent=False)
-
-    def _update(self, returns: torch.Tensor) -> None:
-        """The parallel mean/variance update of gymnasium's ``RunningMeanStd``."""
-        batch_mean, batch_var, batch_count = returns.mean(), returns.var(correction=0), returns.numel()
-        delta = batch_mean - self.mean
-        total = self.count + batch_count
-        m2 = self.var * self.count + batch_var * batch_count + delta.square() * self.count * batch_count / total
-        self.mean.add_(delta * batch_count / total)
-        self.var.copy_(m2 / total)
-        self.count.copy_(total)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         reward = next_tensordict.get(self.in_keys[0])
@@ -116,6 +104,6 @@ class ReturnScaling(Transform):
         if self.discounted_return is None or self.discounted_return.shape != reward.shape:
             self.discounted_return = torch.zeros_like(reward, dtype=torch.float64)
         self.discounted_return = self.discounted_return * self.gamma * (~terminated) + reward
-        self._update(self.discounted_return)
-        next_tensordict.set(self.out_keys[0], (reward / (self.var + self.epsilon).sqrt()).to(reward.dtype))
+        self.return_stats.update(self.discounted_return)
+        next_tensordict.set(self.out_keys[0], (reward / self.return_stats.scale).to(reward.dtype))
         return next_tensordict
