@@ -4,6 +4,8 @@ Usage::
 
     rewardpipe collect task=drawer-open-v3 policy_mix.expert=10
     rewardpipe collect -m seed=0,1,2          # Hydra multirun: a sweep over seeds
+    rewardpipe dataset num_workers=2          # seed 003's preference set, resumable
+    rewardpipe train-reward task=drawer-open-v3 num_train_pairs=500
 
 Every combination of overrides is composed and checked before the first job starts, so a
 key that does not exist, a value of the wrong type or range, or an unknown task is one
@@ -34,6 +36,11 @@ class ConfigError(ValueError):
     """A bad command line: reported in one line before any work starts."""
 
 
+def config_name(command: str) -> str:
+    """The config (``configs/<name>.yaml``) and schema key of ``command``: Hydra names cannot hold a dash."""
+    return command.replace("-", "_")
+
+
 def _run_collect(cfg) -> None:
     from pipeline.data import collect_episodes
 
@@ -50,11 +57,36 @@ def _run_train(cfg) -> None:
     from pipeline.rl import train_ppo
 
     trainer = train_ppo(cfg)
-    print(f"trained PPO on {cfg.env.task} for {trainer.collected_frames} frames; logs, checkpoints and config in {cfg.run_dir}")
+    frames, total = trainer.collected_frames, cfg.collector.total_frames
+    state = "trained" if frames >= total else "stopped (the same command resumes)"
+    print(f"PPO on {cfg.env.task}: {state} at {frames} of {total} frames; logs, checkpoints, config in {cfg.run_dir}")
+
+
+def _run_dataset(cfg) -> None:
+    from pipeline.data.preference_sets import build_preference_set
+
+    summary = build_preference_set(cfg.root, cfg.recipe(), cfg.num_workers, cfg.backend, cfg.ray_address, cfg.progress)
+    print(f"preference set {summary.root}: collected {summary.shards_built} of {summary.shards_total} goal shards "
+          f"({len(summary.repaired)} rebuilt after damage), {summary.episodes_built} episodes, "
+          f"{summary.bytes_built / 2**20:.1f} MiB in {summary.seconds:.0f} s")
+
+
+def _run_train_reward(cfg) -> None:
+    from pipeline.rewards.train import train_reward_from_scratch
+
+    run = train_reward_from_scratch(cfg)
+    last = run.history[-1]
+    print(f"trained a reward ensemble on {cfg.num_train_pairs} pairs of {cfg.task} for {last['epoch']} epochs: "
+          f"held-out accuracy {last['val/accuracy']:.3f}; checkpoint, queries and log.csv in {cfg.out}")
 
 
 #: sub-command -> the job it runs on its checked config.
-COMMANDS: dict[str, Callable] = {"collect": _run_collect, "train": _run_train}
+COMMANDS: dict[str, Callable] = {
+    "collect": _run_collect,
+    "train": _run_train,
+    "dataset": _run_dataset,
+    "train-reward": _run_train_reward,
+}
 
 
 def _sweep_combinations(overrides: Sequence[str]) -> list[list[str]]:
@@ -104,7 +136,7 @@ def check_command_line(command: str, overrides: Sequence[str]) -> list:
     with initialize_config_module(config_module=CONFIG_MODULE, version_base="1.3"):
         plain = [o for o in overrides if o not in HYDRA_FLAGS]
         try:
-            base = compose(config_name=command)
+            base = compose(config_name=config_name(command))
             _check_keys_exist(command, plain, base)
             combinations = _sweep_combinations(plain)
         except ConfigError:
@@ -113,11 +145,11 @@ def check_command_line(command: str, overrides: Sequence[str]) -> list:
             raise ConfigError(f"bad override: {_first_line(error)}") from None
         for combination in combinations:
             try:
-                cfg = compose(config_name=command, overrides=combination)
+                cfg = compose(config_name=config_name(command), overrides=combination)
             except Exception as error:
                 raise ConfigError(f"bad value in {' '.join(combination) or 'the defaults'}: {_first_line(error)}") from None
             try:
-                checked.append(to_config(command, cfg))
+                checked.append(to_config(config_name(command), cfg))
             except Exception as error:
                 raise ConfigError(_first_line(error)) from None
     return checked
@@ -125,7 +157,7 @@ def check_command_line(command: str, overrides: Sequence[str]) -> list:
 
 def _job(command: str, cfg: DictConfig) -> None:
     try:
-        COMMANDS[command](to_config(command, cfg))
+        COMMANDS[command](to_config(config_name(command), cfg))
     except ValueError as error:  # bad input found while running (e.g. a dataset of other settings)
         print(f"rewardpipe {command}: error: {_first_line(error)}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -134,7 +166,7 @@ def _job(command: str, cfg: DictConfig) -> None:
 def _run_with_hydra(command: str, overrides: Sequence[str]) -> None:
     import hydra
 
-    entry = hydra.main(config_path=f"pkg://{CONFIG_MODULE}", config_name=command, version_base="1.3")(
+    entry = hydra.main(config_path=f"pkg://{CONFIG_MODULE}", config_name=config_name(command), version_base="1.3")(
         functools.partial(_job, command)
     )
     sys.argv = [f"rewardpipe-{command}", *overrides]

@@ -14,7 +14,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from pipeline.envs import NUM_GOALS, check_task
 
-__all__ = ["CollectConfig", "TrainPPOConfig", "SCHEMAS", "to_config", "register_schemas"]
+__all__ = ["CollectConfig", "TrainPPOConfig", "DatasetConfig", "TrainRewardConfig", "SCHEMAS", "to_config", "register_schemas"]
 
 
 def _at_least(name: str, value, low) -> None:
@@ -123,6 +123,7 @@ class TrainLoggerConfig:
     """``logger`` section of the training configs."""
 
     backend: str = MISSING
+    video_format: str = MISSING
 
 
 @dataclass
@@ -178,25 +179,29 @@ class TrainPPOConfig:
         _at_least("env.max_episode_steps", env.max_episode_steps, 1)
         if env.clip <= 0:
             raise ValueError(f"env.clip must be > 0, got {env.clip}")
-        if collector.frames_per_batch < 1 or collector.frames_per_batch % env.num_envs:
+        frames = collector.frames_per_batch
+        if frames < 1 or frames % env.num_envs:
             raise ValueError(
-                f"collector.frames_per_batch={collector.frames_per_batch} must be a positive multiple of env.num_envs={env.num_envs}"
+                f"collector.frames_per_batch={frames} must be a positive multiple of env.num_envs={env.num_envs}"
             )
-        if collector.total_frames < collector.frames_per_batch:
-            raise ValueError(
-                f"collector.total_frames={collector.total_frames} must be >= collector.frames_per_batch={collector.frames_per_batch}"
-            )
+        if collector.total_frames < frames:
+            raise ValueError(f"collector.total_frames={collector.total_frames} must be >= collector.frames_per_batch={frames}")
         if not self.model.hidden_sizes or min(self.model.hidden_sizes) < 1:
-            raise ValueError(f"model.hidden_sizes must be a non-empty list of positive widths, got {list(self.model.hidden_sizes)}")
+            raise ValueError(f"model.hidden_sizes must be non-empty positive widths, got {list(self.model.hidden_sizes)}")
         for name, value, choices in (
             ("model.activation", self.model.activation, tuple(ACTIVATIONS)),
             ("model.distribution", self.model.distribution, DISTRIBUTIONS),
             ("logger.backend", self.logger.backend, ("csv", "tensorboard")),
+            ("logger.video_format", self.logger.video_format, ("pt", "mp4")),
         ):
             if value not in choices:
                 raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
-        if self.logger.backend == "tensorboard" and importlib.util.find_spec("tensorboard") is None:
-            raise ImportError("logger.backend=tensorboard needs tensorboard: pip install 'rewardpipe[tensorboard]'")
+        for needed, module, install in (
+            (self.logger.backend == "tensorboard", "tensorboard", "pip install 'rewardpipe[tensorboard]'"),
+            (self.logger.video_format == "mp4", "torchcodec", "pip install 'torchcodec>=0.10'"),
+        ):
+            if needed and importlib.util.find_spec(module) is None:
+                raise ImportError(f"{module} is not installed; {install}")
         for name in ("gamma", "lmbda"):
             if not 0.0 <= getattr(self.loss, name) <= 1.0:
                 raise ValueError(f"loss.{name} must be in [0, 1], got {getattr(self.loss, name)}")
@@ -206,18 +211,104 @@ class TrainPPOConfig:
             if getattr(optim, name) <= 0:
                 raise ValueError(f"optim.{name} must be > 0, got {getattr(optim, name)}")
         _at_least("optim.num_epochs", optim.num_epochs, 1)
-        if optim.num_minibatches < 1 or collector.frames_per_batch % optim.num_minibatches:
-            raise ValueError(
-                f"optim.num_minibatches={optim.num_minibatches} must divide collector.frames_per_batch={collector.frames_per_batch}"
-            )
+        if optim.num_minibatches < 1 or frames % optim.num_minibatches:
+            raise ValueError(f"optim.num_minibatches={optim.num_minibatches} must divide collector.frames_per_batch={frames}")
         _at_least("eval.every_frames", self.eval.every_frames, 0)
-        _at_least("eval.num_episodes", self.eval.num_episodes, 1)
+        if self.eval.num_episodes < 1 or self.eval.num_episodes % env.num_workers:
+            raise ValueError(
+                f"eval.num_episodes={self.eval.num_episodes} must be a positive multiple of env.num_workers={env.num_workers}"
+            )
         _at_least("eval.video_steps", self.eval.video_steps, 1)
         _at_least("checkpoint.every_frames", self.checkpoint.every_frames, 1)
         _at_least("checkpoint.keep_last", self.checkpoint.keep_last, 1)
 
 
-SCHEMAS = {"collect": CollectConfig, "train": TrainPPOConfig}
+@dataclass
+class DatasetConfig:
+    """``rewardpipe dataset`` (configs/dataset.yaml): seed 003's preference set, sharded per task and goal."""
+
+    root: str = MISSING
+    seed: int = MISSING
+    train_tasks: List[str] = MISSING
+    valid_tasks: List[str] = MISSING
+    num_goals: int = MISSING
+    policy_mix: Dict[str, int] = field(default_factory=dict)
+    action_noise_std: float = MISSING
+    prior_policy_mix: Dict[str, int] = field(default_factory=dict)
+    prior_action_noise_std: float = MISSING
+    discount: float = MISSING
+    num_envs: int = MISSING
+    max_episode_steps: int = MISSING
+    num_workers: int = MISSING
+    backend: str = MISSING
+    ray_address: Optional[str] = None
+    progress: bool = MISSING
+
+    def __post_init__(self):
+        from pipeline.data.preference_sets import check_backend
+
+        self.recipe()  # checks tasks, goals, mixes, noise and discount
+        check_backend(self.backend, self.num_workers)
+
+    def recipe(self):
+        """The :class:`~pipeline.data.preference_sets.PreferenceSetRecipe` these values describe."""
+        from pipeline.data.preference_sets import PreferenceSetRecipe
+
+        return PreferenceSetRecipe(
+            tuple(self.train_tasks), tuple(self.valid_tasks), self.num_goals, dict(self.policy_mix),
+            self.action_noise_std, dict(self.prior_policy_mix), self.prior_action_noise_std, self.discount,
+            self.seed, self.num_envs, self.max_episode_steps,
+        )
+
+
+@dataclass
+class TrainRewardConfig:
+    """``rewardpipe train-reward`` (configs/train_reward.yaml): a reward ensemble from scratch on one task."""
+
+    dataset_root: str = MISSING
+    split: str = MISSING
+    task: str = MISSING
+    segment_length: int = MISSING
+    discounted_labels: bool = MISSING
+    teacher: str = MISSING
+    num_train_pairs: int = MISSING
+    num_heldout_pairs: int = MISSING
+    heldout_episode_fraction: float = MISSING
+    ensemble_size: int = MISSING
+    hidden_dim: int = MISSING
+    epochs: int = MISSING
+    batch_size: int = MISSING
+    lr: float = MISSING
+    seed: int = MISSING
+    out: str = MISSING
+    progress: bool = MISSING
+
+    def __post_init__(self):
+        from pipeline.data.preference_sets import SPLITS, DatasetError, read_recipe
+        from pipeline.preferences import make_teacher
+
+        check_task(self.task)
+        make_teacher(self.teacher)  # a preset name
+        if self.split not in SPLITS:
+            raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {self.split!r}")
+        for name in ("segment_length", "num_train_pairs", "num_heldout_pairs", "ensemble_size", "hidden_dim", "epochs", "batch_size"):
+            _at_least(name, getattr(self, name), 1)
+        if not 0.0 < self.heldout_episode_fraction < 1.0:
+            raise ValueError(f"heldout_episode_fraction must be in (0, 1), got {self.heldout_episode_fraction}")
+        if self.lr <= 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+        recipe = read_recipe(self.dataset_root)
+        if self.task not in recipe.tasks(self.split):
+            tasks = ", ".join(recipe.tasks(self.split)) or "none"
+            raise DatasetError(f"preference set {self.dataset_root} has no {self.split} task {self.task!r}; its {self.split} tasks: {tasks}")
+        if self.segment_length > recipe.max_episode_steps:
+            raise ValueError(
+                f"segment_length={self.segment_length} is longer than the episodes of {self.dataset_root} "
+                f"({recipe.max_episode_steps} steps)"
+            )
+
+
+SCHEMAS = {"collect": CollectConfig, "train": TrainPPOConfig, "dataset": DatasetConfig, "train_reward": TrainRewardConfig}
 
 
 def register_schemas() -> None:
