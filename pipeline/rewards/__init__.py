@@ -1,5 +1,5 @@
 """Learned rewards: the reward-model ensemble and its Bradley-Terry preference loss."""
-from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model, train_reward_model
+from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model, fit_epoch, train_reward_model
 from pipeline.rewards.model import (
     RewardArchitecture,
     RewardEnsemble,
@@ -16,5 +16,6 @@ __all__ = [
     "reward_module",
     "BradleyTerryLoss",
     "evaluate_reward_model",
+    "fit_epoch",
     "train_reward_model",
 ]

@@ -18,7 +18,7 @@ from torch import nn
 from torchrl.objectives import LossModule
 from tqdm.auto import tqdm
 
-__all__ = ["BradleyTerryLoss", "evaluate_reward_model", "train_reward_model"]
+__all__ = ["BradleyTerryLoss", "evaluate_reward_model", "fit_epoch", "train_reward_model"]
 
 
 class BradleyTerryLoss(LossModule):
@@ -169,6 +169,25 @@ def evaluate_reward_model(reward_model: nn.Module, pairs: TensorDictBase, batch_
     return means.result()
 
 
+def fit_epoch(
+    loss_fn: BradleyTerryLoss,
+    optimizer: torch.optim.Optimizer,
+    pairs: TensorDictBase,
+    batch_size: int,
+    generator: torch.Generator,
+) -> TensorDict:
+    """One pass of optimiser steps over ``pairs`` in shuffled minibatches; the steps' mean metrics."""
+    means = _MetricMeans(loss_fn.tensor_keys.label)
+    for index in torch.randperm(len(pairs), generator=generator).split(batch_size):
+        batch = pairs[index]
+        out = loss_fn(batch)
+        optimizer.zero_grad()
+        out["loss_preference"].backward()
+        optimizer.step()
+        means.add(out, batch)
+    return means.result()
+
+
 def train_reward_model(
     model: nn.Module,
     train_pairs: TensorDictBase,
@@ -231,15 +250,7 @@ def train_reward_model(
     history = []
     bar = tqdm(range(epochs), desc="reward model", disable=not progress)
     for _ in bar:
-        train_means = _MetricMeans(loss_fn.tensor_keys.label)
-        for index in torch.randperm(len(train_pairs), generator=generator).split(batch_size):
-            batch = train_pairs[index]
-            out = loss_fn(batch)
-            optimizer.zero_grad()
-            out["loss_preference"].backward()
-            optimizer.step()
-            train_means.add(out, batch)
-        epoch = TensorDict({"train": train_means.result()}, batch_size=[])
+        epoch = TensorDict({"train": fit_epoch(loss_fn, optimizer, train_pairs, batch_size, generator)}, batch_size=[])
         if val_pairs is not None:
             epoch["val"] = evaluate_reward_model(model, val_pairs, batch_size)
             bar.set_postfix(val_accuracy=f"{epoch['val', 'accuracy'].item():.3f}")

@@ -51,7 +51,7 @@ from pipeline.preferences import (
     sample_pairs,
     segment_return_scale,
 )
-from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model
+from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model, fit_epoch
 from pipeline.rewards.model import RewardEnsemble
 
 __all__ = ["RewardRun", "split_episodes", "label_pairs", "train_reward_from_scratch"]
@@ -213,11 +213,7 @@ def train_reward_from_scratch(cfg: TrainRewardConfig) -> RewardRun:
                desc=f"reward model {cfg.task}", unit="epoch", disable=not cfg.progress)
     for epoch in bar:
         start = time.perf_counter()
-        for index in torch.randperm(len(train_pairs), generator=shuffle).split(cfg.batch_size):
-            loss = loss_fn(train_pairs[index])["loss_preference"]
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
+        fit_epoch(loss_fn, optimizer, train_pairs, cfg.batch_size, shuffle)
         row = {"epoch": epoch + 1, **_metrics("train", model, train_pairs), **_metrics("val", model, heldout_pairs)}
         row["time/epoch_s"] = time.perf_counter() - start
         history.append(row)
