@@ -12,7 +12,8 @@ progress: true            # progress bar
 
 env:
   task: window-open-v3    # Meta-World v3 task name (pipeline.envs.TASKS)
-  num_envs: 8             # envs stepped as one batch (CleanRL: 1; 8 is faster here at the same frames per batch)
+  num_envs: 4             # envs stepped as one batch (CleanRL: 1); 4 x 512 steps: every batch holds whole episodes
+                          # (collection here: 4 envs 1.7k, 8 2.7k, 16 3.3k frames/s, but 8+ split episodes across batches)
   num_workers: 1          # processes the envs are spread over (must divide num_envs)
   max_episode_steps: 500  # Meta-World truncates at 500; episodes never terminate
   normalize_observations: true  # standardise observations by their running mean/std, all frames so far (CleanRL: NormalizeObservation)
@@ -21,7 +22,7 @@ env:
 
 collector:
   frames_per_batch: 2048  # frames per update, all envs together (CleanRL: num_envs * num_steps = 2048)
-  total_frames: 20000     # a quick start; CleanRL's default is 1000000
+  total_frames: 20480     # a quick start (10 batches); CleanRL's default is 1000000
 
 model:
   hidden_sizes: [64, 64]  # hidden widths of the actor and of the (separate) critic
@@ -51,15 +52,17 @@ reward:
 
 logger:
   backend: csv            # csv (run_dir/logs/scalars/<metric>.csv: frames,value) | tensorboard
+  video_format: pt        # evaluation videos with csv: pt (a uint8 tensor [1, T, 3, H, W]) | mp4 (needs torchcodec)
 
 eval:
   every_frames: 10000     # frames between evaluations with the deterministic policy; 0: none
-  num_episodes: 4         # evaluation episodes (run as one batch)
+  num_episodes: 4         # evaluation episodes, one per env of one batch (a multiple of env.num_workers)
   video: false            # also record one evaluation episode off-screen (MUJOCO_GL=egl), to run_dir/logs/videos
   video_steps: 100        # length of that video in steps (rendering costs ~0.1-0.3 s a frame on CPU)
 
 checkpoint:
-  every_frames: 10000     # frames between checkpoints (one is also written at the end and on SIGINT/SIGTERM)
+  every_frames: 10000     # a checkpoint after each batch ending more than this many frames after the last one
+                          # (and one at the end, and on SIGINT/SIGTERM)
   keep_last: 2            # checkpoints kept in run_dir/checkpoints
 
 hydra:

@@ -1,18 +1,21 @@
 """Learners assembled from TorchRL parts: PPO on TorchRL's Trainer, its models, hooks and reward transforms."""
-from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, ReplayBufferHook, resume
-from pipeline.rl.models import make_actor, make_critic
-from pipeline.rl.ppo import make_ppo_env, make_ppo_trainer, train_ppo
+from pipeline.rl.hooks import EpisodeStats, Evaluation, ObservationStatsHook, OptimizationStats, ReplayBufferHook, resume
+from pipeline.rl.models import RunningNorm, make_actor, make_critic
+from pipeline.rl.ppo import estimate_advantages, make_ppo_env, make_ppo_trainer, train_ppo
 from pipeline.rl.rewards import ReturnScaling, make_reward_transform
 
 __all__ = [
     "make_ppo_env",
+    "estimate_advantages",
     "make_ppo_trainer",
     "train_ppo",
+    "RunningNorm",
     "make_actor",
     "make_critic",
     "make_reward_transform",
     "ReturnScaling",
     "ReplayBufferHook",
+    "ObservationStatsHook",
     "EpisodeStats",
     "OptimizationStats",
     "Evaluation",

@@ -13,12 +13,14 @@ count, under ``train/``, ``eval/`` and ``time/``:
 - :class:`OptimizationStats`: ``post_optim_complete_log``, the batch's mean losses
   (``train/loss_*`` and diagnostics), the learning rate and ``time/fps``;
 - :class:`Evaluation`: ``post_steps_log``, deterministic evaluation episodes every N
-  frames (``eval/success_rate``, ``eval/return``), optionally a video;
+  frames (``eval/success_rate``, ``eval/return``), optionally a video; ``shutdown``
+  closes its envs;
 - :func:`resume`: restores the newest checkpoint of the Trainer's rotation.
 """
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -46,29 +48,36 @@ class ReplayBufferHook(TrainerHookBase):
     ``ReplayBufferTrainer``, the batch handed on to the next hooks keeps its
     ``[env, time]`` shape (:class:`EpisodeStats` needs it) and no deprecated stage is used.
 
+    The hook is not checkpointed: PPO's buffer is refilled before every use. A learner
+    whose buffer must survive a restart passes it to the Trainer as ``replay_buffer``,
+    which the Trainer's checkpoint saves.
+
     Args:
         replay_buffer (ReplayBuffer): the buffer, with its ``batch_size`` set.
+        keys (sequence of NestedKey, optional): the entries to store, the loss's inputs;
+            fewer entries make every sample cheaper. Defaults to ``None`` (all).
     """
 
-    def __init__(self, replay_buffer: ReplayBuffer):
+    def __init__(self, replay_buffer: ReplayBuffer, keys: Sequence[NestedKey] | None = None):
         self.replay_buffer = replay_buffer
+        self.keys = None if keys is None else list(keys)
 
     def extend(self, batch: TensorDictBase) -> None:
+        batch = batch if self.keys is None else batch.select(*self.keys)
         self.replay_buffer.extend(batch.reshape(-1))
 
     def sample(self, batch: TensorDictBase) -> TensorDictBase:
         return self.replay_buffer.sample()
 
     def state_dict(self) -> dict[str, Any]:
-        return {"replay_buffer": self.replay_buffer.state_dict()}
+        return {}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        self.replay_buffer.load_state_dict(state_dict["replay_buffer"])
+        pass
 
     def register(self, trainer: Trainer, name: str = "replay_buffer") -> None:
         trainer.register_op("batch_process", self.extend)
         trainer.register_op("process_optim_batch", self.sample)
-        trainer.register_module(name, self)
 
 
 class ObservationStatsHook(TrainerHookBase):
@@ -103,7 +112,6 @@ class ObservationStatsHook(TrainerHookBase):
     def register(self, trainer: Trainer, name: str = "observation_stats") -> None:
         trainer.register_op("batch_process", self.keep)
         trainer.register_op("post_steps", self.update)
-        trainer.register_module(name, self)
 
 
 class EpisodeStats(TrainerHookBase):
@@ -132,7 +140,7 @@ class EpisodeStats(TrainerHookBase):
         >>> stats(batch([0.0, 1.0, 0.0, 0.0], [False] * 4)) is None  # nothing ended yet
         True
         >>> stats(batch([0.0] * 4, [False, True, False, True]))  # the first episode had succeeded
-        {'train/episode_return': 2.0, 'train/episode_success': 0.5, 'train/episodes': 2}
+        {'train/episode_return': 2.0, 'train/episode_success': 0.5, 'train/episodes': 2, 'log_pbar': True}
     """
 
     def __init__(
@@ -165,6 +173,7 @@ class EpisodeStats(TrainerHookBase):
             "train/episode_return": returns.float().mean().item(),
             "train/episode_success": maxima[finished].mean().item(),
             "train/episodes": int(finished.sum()),
+            "log_pbar": True,  # also on the Trainer's progress bar
         }
 
     def state_dict(self) -> dict[str, Any]:
@@ -175,7 +184,6 @@ class EpisodeStats(TrainerHookBase):
 
     def register(self, trainer: Trainer, name: str = "episode_stats") -> None:
         trainer.register_op("pre_steps_log", self)
-        trainer.register_module(name, self)
 
 
 class OptimizationStats(TrainerHookBase):
@@ -192,7 +200,7 @@ class OptimizationStats(TrainerHookBase):
     def start(self) -> None:
         self._last = (self._trainer.collected_frames, time.perf_counter())
 
-    def __call__(self, optim_steps: int, average_losses: TensorDictBase | None) -> dict[str, float]:
+    def __call__(self, optim_steps: int, average_losses: TensorDictBase) -> dict[str, float]:
         frames, now = self._trainer.collected_frames, time.perf_counter()
         out = {f"train/{key}": value.item() for key, value in average_losses.items()}
         out["train/optim_steps"] = optim_steps
@@ -211,7 +219,6 @@ class OptimizationStats(TrainerHookBase):
         self._trainer = trainer
         trainer.register_op("setup", self.start)
         trainer.register_op("post_optim_complete_log", self)
-        trainer.register_module(name, self)
 
 
 class Evaluation(TrainerHookBase):
@@ -252,8 +259,8 @@ class Evaluation(TrainerHookBase):
         self._next_frame = every_frames
 
     @torch.no_grad()
-    def evaluate(self) -> dict[str, float]:
-        """Run the evaluation episodes now and return the metrics."""
+    def evaluate(self) -> dict[str, float | bool]:
+        """Run the evaluation episodes now and return the metrics (and ``log_pbar``, for the Trainer)."""
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             rollout = self.env.rollout(
                 self.max_episode_steps, self.policy, break_when_any_done=False, break_when_all_done=True
@@ -264,7 +271,7 @@ class Evaluation(TrainerHookBase):
         steps = rollout.shape[-1]
         success = rollout.get(("next", "success")).reshape(-1, steps).amax(-1)
         returns = rollout.get(("next", "episode_reward")).reshape(-1, steps)[:, -1]
-        return {"eval/success_rate": success.mean().item(), "eval/return": returns.mean().item()}
+        return {"eval/success_rate": success.mean().item(), "eval/return": returns.mean().item(), "log_pbar": True}
 
     def __call__(self, batch: TensorDictBase) -> dict[str, float] | None:
         frames = self._trainer.collected_frames
@@ -279,9 +286,16 @@ class Evaluation(TrainerHookBase):
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self._next_frame = int(state_dict["next_frame"])
 
+    def close(self) -> None:
+        """Close the evaluation envs (their worker processes, if any) when training ends."""
+        for env in (self.env, self.video_env):
+            if env is not None and not env.is_closed:
+                env.close()
+
     def register(self, trainer: Trainer, name: str = "evaluation") -> None:
         self._trainer = trainer
         trainer.register_op("post_steps_log", self)
+        trainer.register_op("shutdown", self.close)
         trainer.register_module(name, self)
 
 
@@ -295,10 +309,10 @@ def _drop_rows_after(scalars: Path, frames: int) -> None:
 def resume(trainer: Trainer) -> bool:
     """Restore the newest checkpoint of the Trainer's ``checkpoint_rotation``; ``False`` if there is none.
 
-    Everything the Trainer registered comes back: the policy, critic and loss buffers,
-    the optimizer, the collector (its frame count and the env transforms' statistics,
-    e.g. observation normalisation), every hook with a state (learning-rate schedule,
-    next evaluation), the logger's counters and the RNG states. Tensors are read with
+    Everything the Trainer registered comes back: the policy and critic (with their
+    observation statistics), the optimizer, the collector (its frame count and the env
+    transforms' state, e.g. the return scaling), every hook with a state (learning-rate
+    schedule, next evaluation), the logger's counters and the RNG states. Tensors are read with
     ``weights_only=True``. Rows that a CSV logger wrote after the checkpoint are dropped,
     so no frame is logged twice; envs restart with new episodes.
     """

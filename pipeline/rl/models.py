@@ -71,7 +71,8 @@ class RunningNorm(nn.Module):
         batch_mean, batch_var, batch_count = x.mean(0), x.var(0, correction=0), x.shape[0]
         delta = batch_mean - self.mean
         total = self.count + batch_count
-        m2 = self.var * self.count + batch_var * batch_count + delta.square() * self.count * batch_count / total
+        m2 = self.var * self.count + batch_var * batch_count
+        m2 += delta.square() * self.count * batch_count / total
         self.mean.add_(delta * batch_count / total)
         self.var.copy_(m2 / total)
         self.count.copy_(total)

@@ -5,8 +5,10 @@ The algorithm and its defaults are CleanRL's ``ppo_continuous_action``
 models, collector, buffer, loss, optimiser, logger, then the Trainer and its hooks.
 Where it departs from CleanRL, and why:
 
-- ``env.num_envs`` copies of the task are stepped as one batch (CleanRL steps one): it
-  is faster here, at the same 2048 frames per update.
+- ``env.num_envs`` copies of the task are stepped as one batch (CleanRL steps one), at
+  the same 2048 frames per update. The default, 4, keeps 512 steps of each env in a
+  batch, so a batch still holds whole episodes; more envs collect faster but split
+  every episode across batches, each batch seeing one phase of the episodes.
 - Meta-World ends episodes only by truncation (500 steps). GAE cuts trajectories on
   ``done`` but zeroes the bootstrap only on ``terminated``, which is never set, so the
   target of an episode's last step bootstraps from the value of its final state.
@@ -24,6 +26,7 @@ TensorBoard) and ``checkpoints/``; running the same config again resumes from th
 from __future__ import annotations
 
 import functools
+import math
 import random
 from pathlib import Path
 
@@ -39,7 +42,7 @@ from torchrl.envs import ClipTransform, TransformedEnv
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 from torchrl.record import PixelRenderTransform, VideoRecorder
-from torchrl.record.loggers import Logger, get_logger
+from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 from torchrl.trainers import DefaultOptimizationStepper, LRSchedulerHook, Trainer
 
 from pipeline.envs import make_batched_env, make_env
@@ -83,7 +86,7 @@ def make_ppo_env(
         env.append_transform(ClipTransform(in_keys=["reward"], low=-cfg.env.clip, high=cfg.env.clip))
     if logger is not None:
         env.append_transform(PixelRenderTransform())
-        env.append_transform(VideoRecorder(logger, tag="eval/video", in_keys=["pixels"]))
+        env.append_transform(VideoRecorder(logger, tag="eval/video", in_keys=["pixels"], skip=1))
     return env
 
 
@@ -102,7 +105,10 @@ def estimate_advantages(batch: TensorDictBase, critic: TensorDictModuleBase, gae
 
 
 def make_ppo_trainer(cfg) -> Trainer:
-    """Assemble PPO for ``cfg`` (a :class:`~pipeline.config.TrainPPOConfig`); resume ``cfg.run_dir`` if it has a checkpoint."""
+    """Assemble PPO for ``cfg`` (a :class:`~pipeline.config.TrainPPOConfig`).
+
+    Resumes the run in ``cfg.run_dir`` if it has a checkpoint (:func:`~pipeline.rl.hooks.resume`).
+    """
     # ---- seeding: the same seed gives the same networks, goals, actions and minibatches
     random.seed(cfg.seed)
     np.random.seed(cfg.seed)
@@ -122,7 +128,8 @@ def make_ppo_trainer(cfg) -> Trainer:
     )
     critic = make_critic(observation_dim, cfg.model.hidden_sizes, cfg.model.activation, obs_norm)
 
-    # ---- collector: 2048 frames per batch, sampled actions
+    # ---- collector: 2048 frames per batch, sampled actions; it steps ``actor`` itself (one
+    # process, one device), so the collector needs no weight-update hook
     collector = Collector(
         env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=cfg.collector.total_frames
     )
@@ -145,15 +152,20 @@ def make_ppo_trainer(cfg) -> Trainer:
         critic_coeff=cfg.loss.value_coef / 2,  # CleanRL's value loss is 0.5 * squared error
         loss_critic_type="l2",
         normalize_advantage=cfg.loss.normalize_advantage,
+        functional=False,  # no parameter copies to swap in: PPO needs no target networks
     )
-    gae = GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda, value_network=None)  # reads the values estimate_advantages adds
+    gae = GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda, value_network=None)  # reads estimate_advantages' values
 
-    # ---- optimiser: one Adam over actor and critic, learning rate annealed linearly to 0
-    optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps)
-    num_batches = -(-cfg.collector.total_frames // cfg.collector.frames_per_batch)
+    # ---- optimiser: one Adam over actor and critic (fused: one kernel for all the small
+    # tensors, ~0.3 ms less per step on CPU), learning rate annealed linearly to 0
+    optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr, eps=cfg.optim.adam_eps, fused=True)
+    num_batches = math.ceil(cfg.collector.total_frames / cfg.collector.frames_per_batch)
 
-    # ---- logger: train/*, eval/*, time/* against frames
-    logger = get_logger(cfg.logger.backend, logger_name=str(run_dir), experiment_name="logs")
+    # ---- logger: train/*, eval/*, time/* against frames, in run_dir/logs
+    if cfg.logger.backend == "tensorboard":
+        logger = TensorboardLogger(exp_name="logs", log_dir=str(run_dir))
+    else:
+        logger = CSVLogger(exp_name="logs", log_dir=str(run_dir), video_format=cfg.logger.video_format)
 
     # ---- trainer: per batch, GAE once -> num_epochs x num_minibatches clipped-gradient steps
     trainer = Trainer(
@@ -175,14 +187,18 @@ def make_ppo_trainer(cfg) -> Trainer:
         save_trainer_interval=cfg.checkpoint.every_frames,
         auto_log_optim_steps=False,  # OptimizationStats logs them under train/
     )
-    trainer.register_op("batch_process", functools.partial(estimate_advantages, critic=critic, gae=gae))  # before the buffer copies it
-    ReplayBufferHook(buffer).register(trainer)
+    # batch_process: advantages first, then the buffer copies the entries the loss reads
+    trainer.register_op("batch_process", functools.partial(estimate_advantages, critic=critic, gae=gae))
+    keys = loss.tensor_keys
+    learnt = ["observation", keys.action, keys.sample_log_prob, keys.advantage, keys.value_target, keys.value]
+    ReplayBufferHook(buffer, keys=learnt).register(trainer)
     if obs_norm is not None:
         ObservationStatsHook(obs_norm).register(trainer)
     EpisodeStats().register(trainer)
     OptimizationStats().register(trainer)
     if cfg.optim.anneal_lr:
-        LRSchedulerHook(torch.optim.lr_scheduler.LambdaLR(optimizer, lambda batch: 1 - batch / num_batches)).register(trainer)
+        schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda batch: 1 - batch / num_batches)
+        LRSchedulerHook(schedule).register(trainer)  # stepped once per batch, as CleanRL
     if cfg.eval.every_frames:
         eval_env = make_ppo_env(cfg, cfg.eval.num_episodes, cfg.seed + EVAL_SEED_OFFSET, evaluation=True)
         video_env = None
@@ -196,30 +212,29 @@ def make_ppo_trainer(cfg) -> Trainer:
     return trainer
 
 
-def _flat(cfg) -> dict:
-    return dict(_items(OmegaConf.to_container(OmegaConf.structured(cfg))))
-
-
-def _items(tree: dict, prefix: str = ""):
+def _flat(tree: dict, prefix: str = "") -> dict:
+    """``{"a": {"b": 1}}`` -> ``{"a.b": 1}``."""
+    flat = {}
     for key, value in tree.items():
-        if isinstance(value, dict):
-            yield from _items(value, f"{prefix}{key}.")
-        else:
-            yield f"{prefix}{key}", value
+        flat.update(_flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
+    return flat
 
 
 def _claim_run_dir(cfg) -> None:
     """Write ``config.yaml`` in a new run dir; refuse one holding a run of other settings."""
     path = Path(cfg.run_dir) / "config.yaml"
+    resolved = OmegaConf.structured(cfg)
     if path.exists():
-        saved, current = dict(_items(OmegaConf.to_container(OmegaConf.load(path)))), _flat(cfg)
-        changed = sorted(k for k in saved.keys() | current.keys() if saved.get(k) != current.get(k) and k not in RESUMABLE_KEYS)
+        saved, current = _flat(OmegaConf.to_container(OmegaConf.load(path))), _flat(OmegaConf.to_container(resolved))
+        changed = sorted(k for k in saved.keys() | current.keys() if saved.get(k) != current.get(k))
+        changed = [key for key in changed if key not in RESUMABLE_KEYS]
         if changed:
             raise ValueError(
-                f"{cfg.run_dir} holds a run with other settings ({', '.join(changed)}); resume it with those or pick another run_dir"
+                f"{cfg.run_dir} holds a run with other settings ({', '.join(changed)}); "
+                "resume it with those or pick another run_dir"
             )
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg)))
+    path.write_text(OmegaConf.to_yaml(resolved))
 
 
 def train_ppo(cfg) -> Trainer:

@@ -1,0 +1,221 @@
+"""PPO (pipeline.rl): GAE on truncation, the normalisers, short runs, seeding, resume, config errors."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torch import nn
+from torchrl.envs.utils import RandomPolicy
+from torchrl.modules import ValueOperator
+from torchrl.objectives.value import GAE
+
+from pipeline.cli import check_command_line, main
+from pipeline.envs import make_batched_env
+from pipeline.rl import ReturnScaling, make_ppo_env, make_ppo_trainer, train_ppo
+from pipeline.rl.models import RunningNorm
+from pipeline.rl.ppo import estimate_advantages
+
+# Two envs of 100-step episodes, 256 frames per batch in 4 minibatches of 64, 2 epochs, 16-16 nets.
+SMALL = [
+    "env.task=reach-v3", "env.num_envs=2", "env.max_episode_steps=100", "collector.frames_per_batch=256",
+    "collector.total_frames=512", "optim.num_minibatches=4", "optim.num_epochs=2", "model.hidden_sizes=[16,16]",
+    "eval.every_frames=256", "eval.num_episodes=2", "checkpoint.every_frames=200", "progress=false", "num_threads=1",
+]
+
+
+def small_config(run_dir: Path, *overrides: str):
+    (cfg,) = check_command_line("train", [*SMALL, f"run_dir={run_dir}", *overrides])
+    return cfg
+
+
+def read_csv(run_dir: Path, metric: str) -> list[tuple[int, float]]:
+    rows = (Path(run_dir) / "logs" / "scalars" / f"{metric}.csv").read_text().splitlines()
+    return [(int(frames), float(value)) for frames, value in (row.split(",") for row in rows)]
+
+
+# ---------------------------------------------------------------- GAE
+def identity_critic() -> ValueOperator:
+    """V(s) = s for a one-dimensional observation."""
+    linear = nn.Linear(1, 1)
+    nn.init.ones_(linear.weight)
+    nn.init.zeros_(linear.bias)
+    return ValueOperator(linear, in_keys=["observation"])
+
+
+def trajectory(terminated_at_end: bool) -> TensorDict:
+    """One env, four steps of reward 1; the first episode ends at step 2, the next one starts at step 3."""
+    column = lambda values, dtype=torch.float32: torch.tensor(values, dtype=dtype).view(1, 4, 1)  # noqa: E731
+    done = column([False, False, True, False], torch.bool)
+    terminated = done if terminated_at_end else torch.zeros_like(done)
+    return TensorDict(
+        observation=column([1.0, 2.0, 3.0, 10.0]),
+        next=TensorDict(
+            observation=column([2.0, 3.0, 4.0, 11.0]),  # 4.0: the final state of the first episode
+            reward=column([1.0, 1.0, 1.0, 1.0]),
+            done=done,
+            terminated=terminated,
+            truncated=done & ~terminated,
+            batch_size=[1, 4],
+        ),
+        batch_size=[1, 4],
+    )
+
+
+@pytest.mark.parametrize(
+    "terminated_at_end, expected_advantage",
+    [
+        # truncated: delta_2 = 1 + 0.5 * V(4) - V(3) = 0; delta_1 = 1 + 0.5 * 3 - 2 = 0.5; delta_0 = 1 + 0.5 * 2 - 1 = 1
+        # A_2 = 0, A_1 = 0.5 + 0.25 * 0 = 0.5, A_0 = 1 + 0.25 * 0.5 = 1.125; A_3 = 1 + 0.5 * 11 - 10 = -3.5 (own episode)
+        (False, [1.125, 0.5, 0.0, -3.5]),
+        # terminated: delta_2 = 1 - V(3) = -2, A_1 = 0.5 + 0.25 * -2 = 0, A_0 = 1 + 0.25 * 0 = 1
+        (True, [1.0, 0.0, -2.0, -3.5]),
+    ],
+)
+def test_gae_bootstraps_on_truncation_against_hand_computed_values(terminated_at_end, expected_advantage):
+    batch = estimate_advantages(
+        trajectory(terminated_at_end), identity_critic(), GAE(gamma=0.5, lmbda=0.5, value_network=None)
+    )
+    advantage = batch["advantage"].flatten().tolist()
+    assert advantage == pytest.approx(expected_advantage)
+    assert batch["value_target"].flatten().tolist() == pytest.approx([a + v for a, v in zip(expected_advantage, [1, 2, 3, 10])])
+    assert batch["state_value"].flatten().tolist() == pytest.approx([1.0, 2.0, 3.0, 10.0])  # kept for the value clip
+
+
+def test_meta_world_episodes_end_by_truncation_only():
+    (cfg,) = check_command_line("train", ["env.task=reach-v3", "env.max_episode_steps=5"])
+    env = make_ppo_env(cfg, num_envs=2, seed=0)
+    rollout = env.rollout(5, RandomPolicy(env.action_spec), break_when_any_done=False)
+    assert rollout["next", "truncated"][:, -1].all() and rollout["next", "done"][:, -1].all()
+    assert not rollout["next", "terminated"].any()
+    assert not rollout["next", "done"][:, :-1].any()
+
+
+# ---------------------------------------------------------------- normalisers
+def test_running_norm_matches_gymnasium_running_mean_std_and_has_no_nan_on_constant_columns():
+    reference = gym.wrappers.utils.RunningMeanStd(shape=(3,))
+    norm = RunningNorm(3, clip=10.0)
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        x = torch.randn(7, 3, generator=generator, dtype=torch.float64) * torch.tensor([1.0, 1e-6, 0.0]) + 0.6
+        reference.update(x.numpy())
+        norm.update(x.float())
+    np.testing.assert_allclose(norm.mean.numpy(), reference.mean, rtol=1e-6)
+    np.testing.assert_allclose(norm.var.numpy(), reference.var, rtol=1e-5, atol=1e-12)
+    out = norm(torch.full((2, 3), 0.6))
+    assert torch.isfinite(out).all() and out.abs().max() <= 10.0
+
+
+def test_return_scaling_matches_gymnasium_normalize_reward():
+    gamma = 0.9
+    env = make_batched_env("reach-v3", num_envs=1, seed=0).append_transform(ReturnScaling(gamma=gamma))
+    torch.manual_seed(0)
+    rollout = env.rollout(20, RandomPolicy(env.action_spec))
+    # The env's own rewards, from the return RewardSum records before the scaling.
+    raw = torch.diff(rollout["next", "episode_reward"].flatten().double(), prepend=torch.zeros(1, dtype=torch.float64))
+    stats, accumulated, expected = gym.wrappers.utils.RunningMeanStd(shape=()), 0.0, []
+    for reward in raw.tolist():
+        accumulated = accumulated * gamma + reward
+        stats.update(np.array([accumulated]))
+        expected.append(reward / np.sqrt(stats.var + 1e-8))
+    np.testing.assert_allclose(rollout["next", "reward"].flatten().numpy(), expected, rtol=1e-4)
+
+
+# ---------------------------------------------------------------- short runs
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory) -> Path:
+    run_dir = tmp_path_factory.mktemp("ppo") / "run"
+    trainer = train_ppo(small_config(run_dir))
+    assert trainer.collected_frames == 512
+    return run_dir
+
+
+def test_short_training_writes_the_logs_checkpoints_and_config(short_run):
+    for metric in ("train/episode_return", "train/episode_success", "eval/success_rate", "eval/return"):
+        rows = read_csv(short_run, metric)
+        assert [frames for frames, _ in rows] == [256, 512], metric  # 100-step episodes end in every batch
+        assert all(math.isfinite(value) for _, value in rows)
+    assert all(0.0 <= value <= 1.0 for _, value in read_csv(short_run, "train/episode_success"))
+    for metric in ("train/loss_objective", "train/loss_critic", "train/entropy", "train/grad_norm", "time/fps"):
+        rows = read_csv(short_run, metric)
+        assert [frames for frames, _ in rows] == [256, 512] and all(math.isfinite(v) for _, v in rows), metric
+    assert [frames for frames, _ in read_csv(short_run, "train/optim_steps")] == [256, 512]
+    assert [value for _, value in read_csv(short_run, "train/optim_steps")] == [8, 16]  # 2 epochs x 4 minibatches
+    learning_rates = [value for _, value in read_csv(short_run, "train/lr")]
+    assert learning_rates == pytest.approx([3e-4, 1.5e-4])  # annealed linearly over the 2 batches
+    assert (short_run / "config.yaml").read_text().count("task: reach-v3") == 1
+    assert sorted(p.name for p in (short_run / "checkpoints").iterdir()) == ["checkpoint-000000000256", "checkpoint-000000000512"]
+
+
+def test_same_seed_same_first_losses_other_seed_other_losses(short_run, tmp_path):
+    train_ppo(small_config(tmp_path / "same", "collector.total_frames=256", "eval.every_frames=0"))
+    train_ppo(small_config(tmp_path / "other", "collector.total_frames=256", "eval.every_frames=0", "seed=2"))
+    for metric in ("train/loss_objective", "train/loss_critic", "train/episode_return"):
+        first = read_csv(short_run, metric)[0]
+        assert read_csv(tmp_path / "same", metric) == [first], metric
+        assert read_csv(tmp_path / "other", metric) != [first], metric
+
+
+def test_resume_after_interruption_continues_from_the_checkpointed_frame_count(tmp_path):
+    cfg = small_config(tmp_path / "run", "eval.every_frames=0")
+    trainer = make_ppo_trainer(cfg)
+    trainer.register_op("post_steps", lambda: trainer.request_stop("test interruption"))
+    trainer.train()  # stops after the first batch and checkpoints there
+    assert trainer.collected_frames == 256
+    actor_weights = {k: v.clone() for k, v in trainer.loss_module.actor_network.state_dict().items()}
+    optimizer_steps = trainer.optimizer.state_dict()["state"][0]["step"].item()
+    # A run killed after that checkpoint may have logged more; those rows must not survive the resume.
+    with (tmp_path / "run" / "logs" / "scalars" / "train" / "loss_objective.csv").open("a") as file:
+        file.write("384,123.0\n")
+
+    resumed = make_ppo_trainer(cfg)
+    assert resumed.collected_frames == 256
+    assert resumed.optimizer.state_dict()["state"][0]["step"].item() == optimizer_steps == 8
+    for key, value in resumed.loss_module.actor_network.state_dict().items():
+        torch.testing.assert_close(value, actor_weights[key], msg=key)  # includes the observation statistics
+    assert [frames for frames, _ in read_csv(tmp_path / "run", "train/loss_objective")] == [256]
+    resumed.train()
+    assert resumed.collected_frames == 512
+    assert [frames for frames, _ in read_csv(tmp_path / "run", "train/loss_objective")] == [256, 512]
+    assert [value for _, value in read_csv(tmp_path / "run", "train/optim_steps")] == [8, 16]
+
+
+def test_a_run_dir_of_other_settings_is_refused_before_training(short_run, capsys):
+    with pytest.raises(SystemExit) as exit_info:  # found by the job, which exits with 2 as the CLI does
+        main(["train", *SMALL, f"run_dir={short_run}", "loss.gamma=0.9"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_info.value.code == 2 and len(err) == 1
+    assert "holds a run with other settings (loss.gamma)" in err[0]
+    assert read_csv(short_run, "train/lr")[-1][0] == 512  # nothing was trained
+
+
+def test_evaluation_video_is_rendered_off_screen(tmp_path):
+    run_dir = tmp_path / "run"
+    train_ppo(small_config(run_dir, "collector.total_frames=256", "eval.video=true", "eval.video_steps=3"))
+    (video_file,) = (run_dir / "logs" / "videos").rglob("*.pt")
+    video = torch.load(video_file, weights_only=True)
+    assert video.dtype == torch.uint8 and video.shape[0] == 1 and video.shape[2] == 3 and video.shape[1] >= 3
+
+
+# ---------------------------------------------------------------- config errors
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("bad_key=1", "unknown config key 'bad_key'"),
+        ("env.task=window-opn-v3", "unknown task 'window-opn-v3'"),
+        ("reward.kind=learned", "unknown reward kind 'learned'; known kinds: env"),
+        ("optim.num_minibatches=3", "optim.num_minibatches=3 must divide collector.frames_per_batch=2048"),
+        ("collector.frames_per_batch=2047", "must be a positive multiple of env.num_envs=4"),
+        ("model.distribution=beta", "model.distribution must be one of normal, tanh_normal, got 'beta'"),
+        ("loss.gamma=1.5", "loss.gamma must be in [0, 1], got 1.5"),
+    ],
+)
+def test_bad_config_is_one_line_before_training(override, message, tmp_path, capsys):
+    assert main(["train", f"run_dir={tmp_path / 'run'}", override]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "run").exists()
