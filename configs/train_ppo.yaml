@@ -6,7 +6,8 @@ defaults:
   - _self_
 
 seed: 1                   # seeds networks, envs (goals) and sampling; same seed, same first losses
-run_dir: runs/train/${env.task}/ppo-${reward.kind}-seed${seed}   # logs, checkpoints, config.yaml
+name: ppo-${reward.kind}  # the variant's name in run_dir (experiment configs set their own)
+run_dir: runs/train/${env.task}/${name}-seed${seed}   # logs, checkpoints, config.yaml
 num_threads: 1            # torch CPU threads (the 64-64 networks are fastest with one)
 progress: true            # progress bar
 
@@ -48,7 +49,30 @@ optim:
   max_grad_norm: 0.5      # clip of the global gradient norm
 
 reward:
-  kind: env               # env: the task's own reward (vanilla PPO); see pipeline/rl/rewards.py
+  kind: env               # env: the task's own reward (vanilla PPO) | subgoal: + SubgoalReward (seed 000); pipeline/rl/rewards.py
+  subgoal:                # SubgoalReward (transforms/subgoal_reward.py), used when kind: subgoal
+    distance: mse         # cosine (the report's best) | mse
+    mse_sign: negative    # negative: phi = -MSE, rewards approaching the subgoal | report: phi = +MSE, the report's sign
+    mode: add             # add: r + coef*phi (the report) | replace: coef*phi (reward-free) | potential: r + coef*(gamma*phi' - phi)
+    coef: 1.0             # scale of the subgoal term
+    num_subgoals: null    # k subgoals compared (null: all of reward.planner.horizon)
+    weights: uniform      # weights of the k subgoals: uniform | discounted (subgoal_discount^j, normalised)
+    subgoal_discount: 0.9 # decay of the discounted weights
+    gamma: ${loss.gamma}  # discount of the potential mode: the learner's
+    normalize: true       # compare states standardised by the demos' mean/std (raw 39-d cosine is ~1 everywhere)
+    dims: [0, 1, 2, 4, 5, 6]  # state dims compared: hand and object position (null: all 39)
+  planner:                # the expert path planner (pipeline/planners/build.py)
+    kind: retrieval       # mean_path (the report's) | retrieval (nearest demo states) | sequence_model (a learned MLP)
+    demos_root: data/demos  # expert demos are collected here once (rewardpipe collect) and reused
+    num_demos: 10         # demonstrations per task (the report: 10 or 400)
+    demo_seed: 1000       # seed of the demos' goals: other goals than the training envs'
+    demo_tasks: []        # tasks whose demos build the planner; [] = the trained task (others: transfer)
+    horizon: 1            # subgoals predicted per step (the report: 1, or 10 weighted)
+    history_length: 1     # recent states matched (mean_path/retrieval) or read (sequence_model)
+    time_window: null     # mean_path: search demo times within this many steps of the agent's (null: all)
+    num_neighbours: 10    # retrieval: nearest demo moments averaged
+    epochs: 50            # sequence_model: training passes over the demos
+    path: null            # sequence_model: a saved model (.safetensors) to load instead of training
 
 logger:
   backend: csv            # csv (run_dir/logs/scalars/<metric>.csv: frames,value) | tensorboard

@@ -6,6 +6,7 @@ Usage::
     rewardpipe collect -m seed=0,1,2          # Hydra multirun: a sweep over seeds
     rewardpipe dataset num_workers=2          # seed 003's preference set, resumable
     rewardpipe train-reward task=drawer-open-v3 num_train_pairs=500
+    rewardpipe plot runs_glob='runs/train/**' out=figures/window-open   # curves and a table per variant
 
 Every combination of overrides is composed and checked before the first job starts, so a
 key that does not exist, a value of the wrong type or range, or an unknown task is one
@@ -80,12 +81,22 @@ def _run_train_reward(cfg) -> None:
           f"held-out accuracy {last['val/accuracy']:.3f}; checkpoint, queries and log.csv in {cfg.out}")
 
 
+def _run_plot(cfg) -> None:
+    from pipeline.plot import compare_runs, group_runs, load_runs
+
+    runs = load_runs(cfg.runs, cfg.runs_glob, group_by=cfg.group_by, metrics=cfg.metrics)
+    comparison = compare_runs(runs, cfg.group_by, cfg.metrics, cfg.windows, cfg.out, cfg.title)
+    print(comparison.markdown)
+    print(f"compared {len(runs)} run(s) in {len(group_runs(runs))} variant(s): figures and table.csv in {cfg.out}")
+
+
 #: sub-command -> the job it runs on its checked config.
 COMMANDS: dict[str, Callable] = {
     "collect": _run_collect,
     "train": _run_train,
     "dataset": _run_dataset,
     "train-reward": _run_train_reward,
+    "plot": _run_plot,
 }
 
 

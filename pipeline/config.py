@@ -12,9 +12,9 @@ from typing import Dict, List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from pipeline.envs import NUM_GOALS, check_task
+from pipeline.envs import MAX_EPISODE_STEPS, NUM_GOALS, OBS_DIM, check_task
 
-__all__ = ["CollectConfig", "TrainPPOConfig", "DatasetConfig", "TrainRewardConfig", "SCHEMAS", "to_config", "register_schemas"]
+__all__ = ["CollectConfig", "TrainPPOConfig", "DatasetConfig", "TrainRewardConfig", "PlotConfig", "SCHEMAS", "to_config", "register_schemas"]
 
 
 def _at_least(name: str, value, low) -> None:
@@ -112,10 +112,80 @@ class PPOOptimConfig:
 
 
 @dataclass
+class PlannerConfig:
+    """``reward.planner``: the expert path planner of a subgoal reward (pipeline.planners.build)."""
+
+    kind: str = MISSING
+    demos_root: str = MISSING
+    num_demos: int = MISSING
+    demo_seed: int = MISSING
+    demo_tasks: List[str] = field(default_factory=list)
+    horizon: int = MISSING
+    history_length: int = MISSING
+    time_window: Optional[int] = None
+    num_neighbours: int = MISSING
+    epochs: int = MISSING
+    path: Optional[str] = None
+
+    def check(self) -> None:
+        from pipeline.planners.build import PLANNERS
+
+        if self.kind not in PLANNERS:
+            raise ValueError(f"reward.planner.kind must be one of {', '.join(PLANNERS)}, got {self.kind!r}")
+        for task in self.demo_tasks:
+            check_task(task)
+        for name in ("num_demos", "horizon", "history_length", "num_neighbours", "epochs"):
+            _at_least(f"reward.planner.{name}", getattr(self, name), 1)
+        if self.kind == "retrieval" and self.num_neighbours > self.num_demos * (MAX_EPISODE_STEPS + 1):
+            raise ValueError(f"reward.planner.num_neighbours={self.num_neighbours} exceeds the demos' states")
+        if self.time_window is not None:
+            _at_least("reward.planner.time_window", self.time_window, 0)
+
+
+@dataclass
+class SubgoalConfig:
+    """``reward.subgoal``: how SubgoalReward turns subgoals into a reward (transforms/subgoal_reward.py)."""
+
+    distance: str = MISSING
+    mse_sign: str = MISSING
+    mode: str = MISSING
+    coef: float = MISSING
+    num_subgoals: Optional[int] = None
+    weights: str = MISSING
+    subgoal_discount: float = MISSING
+    gamma: float = MISSING
+    normalize: bool = MISSING
+    dims: Optional[List[int]] = None
+
+    def check(self) -> None:
+        from transforms.subgoal_reward import DISTANCES, MODES, MSE_SIGNS, WEIGHTINGS
+
+        for name, choices in (("distance", DISTANCES), ("mse_sign", MSE_SIGNS), ("mode", MODES), ("weights", WEIGHTINGS)):
+            if getattr(self, name) not in choices:
+                raise ValueError(f"reward.subgoal.{name} must be one of {', '.join(choices)}, got {getattr(self, name)!r}")
+        if self.dims is not None and not all(0 <= d < OBS_DIM for d in self.dims):
+            raise ValueError(f"reward.subgoal.dims must index the {OBS_DIM} observation dims, got {list(self.dims)}")
+
+
+@dataclass
 class RewardConfig:
     """``reward`` section of the training configs: what the learner optimises (pipeline.rl.rewards)."""
 
     kind: str = MISSING
+    subgoal: SubgoalConfig = field(default_factory=SubgoalConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+
+    def check(self) -> None:
+        """Ranges (called by the top-level schema: nested defaults are built before their values)."""
+        self.subgoal.check()
+        self.planner.check()
+        if self.kind == "subgoal" and self.subgoal.num_subgoals is not None:
+            if not 1 <= self.subgoal.num_subgoals <= self.planner.horizon:
+                raise ValueError(
+                    f"reward.subgoal.num_subgoals={self.subgoal.num_subgoals} must be in [1, reward.planner.horizon={self.planner.horizon}]"
+                )
+        if self.planner.horizon > MAX_EPISODE_STEPS:
+            raise ValueError(f"reward.planner.horizon={self.planner.horizon} must be < the demos' {MAX_EPISODE_STEPS + 1} states")
 
 
 @dataclass
@@ -149,6 +219,7 @@ class TrainPPOConfig:
     """``rewardpipe train`` (configs/train.yaml -> configs/train_ppo.yaml)."""
 
     seed: int = MISSING
+    name: str = MISSING
     run_dir: str = MISSING
     num_threads: int = MISSING
     progress: bool = MISSING
@@ -171,6 +242,7 @@ class TrainPPOConfig:
         env, collector, optim = self.env, self.collector, self.optim
         check_task(env.task)
         check_reward_kind(self.reward.kind)
+        self.reward.check()
         _at_least("num_threads", self.num_threads, 1)
         _at_least("env.num_envs", env.num_envs, 1)
         _at_least("env.num_workers", env.num_workers, 1)
@@ -308,7 +380,32 @@ class TrainRewardConfig:
             )
 
 
-SCHEMAS = {"collect": CollectConfig, "train": TrainPPOConfig, "dataset": DatasetConfig, "train_reward": TrainRewardConfig}
+@dataclass
+class PlotConfig:
+    """``rewardpipe plot`` (configs/plot.yaml): curves and a window table comparing variants of logged runs."""
+
+    runs: List[str] = field(default_factory=list)
+    runs_glob: Optional[str] = None
+    group_by: List[str] = MISSING
+    metrics: List[str] = MISSING
+    windows: List[List[int]] = MISSING
+    out: str = MISSING
+    title: Optional[str] = None
+
+    def __post_init__(self):
+        from pipeline.plot import check_windows, load_runs
+
+        for name in ("group_by", "metrics"):
+            if not getattr(self, name):
+                raise ValueError(f"{name} must name at least one entry, got []")
+        check_windows(self.windows)
+        load_runs(self.runs, self.runs_glob, group_by=self.group_by, metrics=self.metrics)  # every run error before work
+
+
+SCHEMAS = {
+    "collect": CollectConfig, "train": TrainPPOConfig, "dataset": DatasetConfig, "train_reward": TrainRewardConfig,
+    "plot": PlotConfig,
+}
 
 
 def register_schemas() -> None:

@@ -24,8 +24,29 @@ def _env_reward(cfg: Any, *, task: str, seed: int) -> None:
     return None
 
 
+def _subgoal_reward(cfg: Any, *, task: str, seed: int) -> Transform:
+    """``kind: subgoal``: the env's reward plus SubgoalReward from an expert path planner (seed 000)."""
+    from pipeline.planners.build import make_planner
+    from transforms import SubgoalReward
+
+    sub = cfg.subgoal
+    return SubgoalReward(
+        make_planner(cfg.planner, task),
+        distance=sub.distance,
+        mode=sub.mode,
+        coef=sub.coef,
+        num_subgoals=sub.num_subgoals,
+        weights=sub.weights,
+        subgoal_discount=sub.subgoal_discount,
+        gamma=sub.gamma,
+        normalize=sub.normalize,
+        dims=None if sub.dims is None else list(sub.dims),
+        mse_sign=sub.mse_sign,
+    )
+
+
 #: reward kind -> builder ``(reward_cfg, *, task, seed) -> Transform | None``.
-_BUILDERS: dict[str, Callable[..., Transform | None]] = {"env": _env_reward}
+_BUILDERS: dict[str, Callable[..., Transform | None]] = {"env": _env_reward, "subgoal": _subgoal_reward}
 REWARD_KINDS = tuple(_BUILDERS)
 
 
@@ -38,7 +59,7 @@ def check_reward_kind(kind: str) -> str:
         >>> check_reward_kind("learned")
         Traceback (most recent call last):
         ...
-        ValueError: unknown reward kind 'learned'; known kinds: env
+        ValueError: unknown reward kind 'learned'; known kinds: env, subgoal
     """
     if kind not in _BUILDERS:
         raise ValueError(f"unknown reward kind {kind!r}; known kinds: {', '.join(REWARD_KINDS)}")

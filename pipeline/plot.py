@@ -1,0 +1,301 @@
+"""``rewardpipe plot``: learning curves and a window table that compare variants of logged runs.
+
+A run is a folder written by ``rewardpipe train``: ``config.yaml`` (the resolved config)
+and ``logs/scalars/<metric>.csv`` (TorchRL's CSVLogger: ``frames,value`` rows, no
+header). Runs whose ``group_by`` config keys hold the same values are one variant; what
+varies within a variant is the seed. Per metric, a figure shows each variant's mean ±
+std over its seeds; a table gives the same over frame windows, for the README.
+
+Seeds log at different frames when their batches differ, so each seed is interpolated
+onto the frames any seed of the variant logged, within its own first and last logged
+frame, and only the frames that every seed covers are kept: a mean never mixes a
+different number of seeds along the curve. The std is numpy's (``ddof=0``).
+"""
+from __future__ import annotations
+
+import csv
+import difflib
+import glob
+import io
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+from matplotlib.figure import Figure
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from pipeline.io import write_bytes_atomic
+
+__all__ = ["Run", "Comparison", "read_scalars", "load_runs", "group_runs", "mean_curve", "window_mean", "check_windows", "compare_runs"]
+
+_ABSENT = object()  # OmegaConf.select's answer for a key the config does not have
+
+
+@dataclass(frozen=True)
+class Run:
+    """One logged run: its folder, the values of the ``group_by`` keys (its variant), its seed and its curves."""
+
+    path: Path
+    variant: tuple[str, ...]
+    seed: int
+    curves: dict[str, tuple[np.ndarray, np.ndarray]] = field(repr=False)  # metric -> (frames, values)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """What :func:`compare_runs` wrote: the figure files, the rows of ``table.csv`` and its Markdown."""
+
+    files: list[Path]
+    rows: list[dict]
+    markdown: str
+
+
+def read_scalars(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Frames and values of a CSVLogger scalar file, sorted by frames.
+
+    A frame logged twice keeps its last value (the later write, e.g. of a resumed run), so
+    the frames are strictly increasing, as interpolation needs.
+
+    Examples:
+        >>> import tempfile
+        >>> path = Path(tempfile.mkdtemp()) / "return.csv"
+        >>> _ = path.write_text("4096,2.0\\n2048,1.0\\n4096,3.0\\n")
+        >>> read_scalars(path)
+        (array([2048., 4096.]), array([1., 3.]))
+    """
+    text = Path(path).read_text()
+    try:
+        rows = np.loadtxt(io.StringIO(text), delimiter=",", ndmin=2, dtype=np.float64) if text.strip() else np.empty((0, 2))
+    except ValueError as error:
+        raise ValueError(f"{path} is not a CSV of frames,value rows: {str(error).splitlines()[0]}") from None
+    if rows.shape[1] != 2:
+        raise ValueError(f"{path} is not a CSV of frames,value rows: it has {rows.shape[1]} columns")
+    order = np.argsort(rows[:, 0], kind="stable")
+    frames, values = rows[order, 0], rows[order, 1]
+    last = np.append(frames[1:] != frames[:-1], True)
+    return frames[last], values[last]
+
+
+def _is_run(path: Path) -> bool:
+    return (path / "config.yaml").is_file() and (path / "logs").is_dir()
+
+
+def _find_runs(paths: Sequence[str], runs_glob: str | None) -> list[Path]:
+    """The run folders: each of ``paths`` (which must be one) and the runs that ``runs_glob`` matches."""
+    runs = [Path(path) for path in paths]
+    for path in runs:
+        if not _is_run(path):
+            raise ValueError(f"{path} is not a run directory: it needs config.yaml and logs/ (written by rewardpipe train)")
+    if runs_glob is not None:
+        matched = [Path(match) for match in glob.glob(runs_glob, recursive=True)]
+        found = [path for path in matched if _is_run(path)]
+        if not found:
+            raise ValueError(f"no run directory (a folder holding config.yaml and logs/) matches runs_glob={runs_glob!r}")
+        runs += found
+    if not runs:
+        raise ValueError("no run given: set runs='[runs/train/a,...]' or runs_glob='runs/train/**'")
+    return sorted(set(runs))
+
+
+def _read_config(run: Path) -> DictConfig:
+    path = run / "config.yaml"
+    try:
+        cfg = OmegaConf.load(path)
+    except (OSError, ValueError, yaml.YAMLError, OmegaConfBaseException) as error:
+        raise ValueError(f"{path} is corrupt: {str(error).strip().splitlines()[0]}") from None
+    if not isinstance(cfg, DictConfig):
+        raise ValueError(f"{path} is corrupt: it holds a {type(cfg).__name__}, not a mapping of config keys")
+    return cfg
+
+
+def _select(cfg: DictConfig, key: str, path: Path):
+    try:
+        value = OmegaConf.select(cfg, key, default=_ABSENT)
+    except OmegaConfBaseException as error:  # e.g. an interpolation to a key that is not there
+        raise ValueError(f"{path} is corrupt at {key}: {str(error).strip().splitlines()[0]}") from None
+    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
+
+
+def _read_metric(run: Path, metric: str) -> tuple[np.ndarray, np.ndarray]:
+    scalars = run / "logs" / "scalars"
+    path = scalars / f"{metric}.csv"
+    if not path.is_file():
+        known = sorted(p.relative_to(scalars).with_suffix("").as_posix() for p in scalars.rglob("*.csv"))
+        close = difflib.get_close_matches(metric, known, n=3)
+        hint = f"did you mean {', '.join(close)}?" if close else f"it logged {', '.join(known) or 'no CSV scalars'}"
+        raise ValueError(f"run {run} has no metric {metric!r} ({path} is missing); {hint}")
+    frames, values = read_scalars(path)
+    if not len(frames):
+        raise ValueError(f"run {run} has logged no row of {metric!r} yet ({path} is empty)")
+    return frames, values
+
+
+def load_runs(paths: Sequence[str] = (), runs_glob: str | None = None, *, group_by: Sequence[str], metrics: Sequence[str]) -> list[Run]:
+    """Read the runs in ``paths`` and those matching ``runs_glob``: variant, seed and ``metrics`` of each.
+
+    Raises a one-line ``ValueError`` for no run, a corrupt ``config.yaml``, a ``group_by``
+    key or a metric that a run lacks, and two runs of one variant with the same seed (they
+    differ in a key that ``group_by`` should name, e.g. ``env.task``).
+    """
+    runs = []
+    for path in _find_runs(paths, runs_glob):
+        cfg = _read_config(path)
+        variant = []
+        for key in group_by:
+            value = _select(cfg, key, path)
+            if value is _ABSENT:
+                raise ValueError(f"run {path} has no config key {key!r} to group by (in {path / 'config.yaml'})")
+            variant.append(str(value))
+        seed = _select(cfg, "seed", path)
+        if not isinstance(seed, int):
+            raise ValueError(f"{path / 'config.yaml'} is corrupt: seed must be an integer, got {seed if seed is not _ABSENT else 'none'}")
+        runs.append(Run(path, tuple(variant), seed, {metric: _read_metric(path, metric) for metric in metrics}))
+    seen = {}
+    for run in runs:
+        other = seen.setdefault((run.variant, run.seed), run)
+        if other is not run:
+            raise ValueError(
+                f"runs {other.path} and {run.path} are both seed {run.seed} of variant {' / '.join(run.variant)}; "
+                "add the config key that tells them apart to group_by"
+            )
+    return runs
+
+
+def group_runs(runs: Sequence[Run]) -> dict[tuple[str, ...], list[Run]]:
+    """Runs by variant, variants sorted (so each keeps its colour across figures), seeds sorted within each."""
+    groups: dict[tuple[str, ...], list[Run]] = {}
+    for run in sorted(runs, key=lambda run: (run.variant, run.seed)):
+        groups.setdefault(run.variant, []).append(run)
+    return groups
+
+
+def mean_curve(curves: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frames, mean and std over seeds of ``curves`` (one ``(frames, values)`` per seed).
+
+    The grid is every frame any seed logged between the latest first frame and the
+    earliest last frame, so that every seed covers every point; each seed is
+    interpolated linearly onto it.
+
+    Examples:
+        >>> a = (np.array([0.0, 10.0, 20.0]), np.array([0.0, 1.0, 2.0]))
+        >>> b = (np.array([5.0, 15.0, 30.0]), np.array([1.0, 1.0, 1.0]))
+        >>> mean_curve([a, b])
+        (array([ 5., 10., 15., 20.]), array([0.75, 1.  , 1.25, 1.5 ]), array([0.25, 0.  , 0.25, 0.5 ]))
+    """
+    grid = np.unique(np.concatenate([frames for frames, _ in curves]))
+    start, end = max(frames[0] for frames, _ in curves), min(frames[-1] for frames, _ in curves)
+    grid = grid[(grid >= start) & (grid <= end)]
+    values = np.stack([np.interp(grid, frames, seed_values) for frames, seed_values in curves])
+    return grid, values.mean(axis=0), values.std(axis=0)
+
+
+def window_mean(frames: np.ndarray, values: np.ndarray, window: Sequence[int]) -> float | None:
+    """Mean of the values logged at ``window[0] <= frames <= window[1]``; ``None`` if the run logged none there.
+
+    Examples:
+        >>> window_mean(np.array([0.0, 10.0, 20.0]), np.array([1.0, 2.0, 4.0]), (5, 20))
+        3.0
+        >>> window_mean(np.array([0.0, 10.0]), np.array([1.0, 2.0]), (50, 60)) is None
+        True
+    """
+    inside = (frames >= window[0]) & (frames <= window[1])
+    return float(values[inside].mean()) if inside.any() else None
+
+
+def check_windows(windows: Sequence[Sequence[int]]) -> list[tuple[int, int]]:
+    """``windows`` as ``(start, end)`` tuples; a one-line ``ValueError`` for a pair that is not ``0 <= start < end``."""
+    for window in windows:
+        if len(window) != 2 or not 0 <= window[0] < window[1]:
+            raise ValueError(f"windows must be [start, end] frame pairs with 0 <= start < end, got {list(window)}")
+    return [(int(start), int(end)) for start, end in windows]
+
+
+def _seeds(count: int) -> str:
+    return f"{count} seed" if count == 1 else f"{count} seeds"
+
+
+def _window_rows(groups, group_by, metrics, windows) -> list[dict]:
+    """Rows of ``table.csv``: per variant, metric and window, mean and std over the seeds that logged in it."""
+    rows = []
+    for variant, runs in groups.items():
+        for metric in metrics:
+            for window in windows:
+                means = [mean for mean in (window_mean(*run.curves[metric], window) for run in runs) if mean is not None]
+                rows.append({
+                    **dict(zip(group_by, variant)), "seeds": len(runs), "metric": metric,
+                    "window_start": window[0], "window_end": window[1], "window_seeds": len(means),
+                    "mean": float(np.mean(means)) if means else None, "std": float(np.std(means)) if means else None,
+                })
+    return rows
+
+
+def _markdown(rows: list[dict], group_by, metrics, windows) -> str:
+    """One line per variant, one column per metric and window: ``mean ± std``, ``n/a`` where no seed logged."""
+    columns = [(metric, window) for metric in metrics for window in windows]
+    header = [" / ".join(group_by), "seeds", *(f"{metric} [{start}, {end}]" for metric, (start, end) in columns)]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for first in range(0, len(rows), len(columns)):
+        cells = []
+        for row in rows[first:first + len(columns)]:
+            if row["mean"] is None:
+                cells.append("n/a")
+            else:
+                partial = f" ({row['window_seeds']}/{row['seeds']} seeds)" if row["window_seeds"] < row["seeds"] else ""
+                cells.append(f"{row['mean']:.2f} ± {row['std']:.2f}{partial}")
+        label = " / ".join(str(row[key]) for key in group_by)
+        lines.append("| " + " | ".join([label, str(row["seeds"]), *cells]) + " |")
+    return "\n".join(lines)
+
+
+def _figure(groups, metric: str, group_by, title: str | None) -> Figure:
+    figure = Figure(figsize=(6.4, 4.0), layout="constrained")  # no pyplot: no GUI backend, no global figure state
+    axes = figure.add_subplot()
+    for variant, runs in groups.items():
+        frames, mean, std = mean_curve([run.curves[metric] for run in runs])
+        (line,) = axes.plot(frames, mean, label=f"{' / '.join(variant)} ({_seeds(len(runs))})")
+        axes.fill_between(frames, mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)
+    axes.set(xlabel="frames", ylabel=metric, title=title)
+    axes.grid(alpha=0.3)
+    axes.legend(title=" / ".join(group_by))
+    return figure
+
+
+def compare_runs(
+    runs: Sequence[Run], group_by: Sequence[str], metrics: Sequence[str], windows: Sequence[Sequence[int]],
+    out: str | Path, title: str | None = None,
+) -> Comparison:
+    """Write ``<out>/<metric>.png`` and ``.pdf`` (``/`` -> ``_``) per metric and ``<out>/table.csv``.
+
+    Args:
+        runs (sequence of Run): from :func:`load_runs` with the same ``group_by`` and ``metrics``.
+        group_by (sequence of str): the config keys that name the variants (legend and table headers).
+        metrics (sequence of str): a figure each, and the table's columns.
+        windows (sequence of [start, end]): frame ranges averaged in the table, ends included.
+        out (str or Path): the folder written; existing files are replaced atomically.
+        title (str, optional): the figures' title. Defaults to none.
+    """
+    windows = check_windows(windows)
+    if not runs:
+        raise ValueError("no run to compare")
+    for run in runs:
+        if len(run.variant) != len(group_by) or not set(metrics) <= set(run.curves):
+            raise ValueError(f"run {run.path} was loaded with other group_by keys or metrics; load it with these")
+    out, groups = Path(out), group_runs(runs)
+    files = []
+    for metric in metrics:
+        figure = _figure(groups, metric, group_by, title)
+        for fmt in ("png", "pdf"):
+            buffer = io.BytesIO()
+            # no CreationDate: the same runs give the same PDF bytes, so a committed figure changes only with its data
+            figure.savefig(buffer, format=fmt, dpi=150, metadata={"CreationDate": None} if fmt == "pdf" else None)
+            files.append(write_bytes_atomic(out / f"{metric.replace('/', '_')}.{fmt}", buffer.getvalue()))
+    rows = _window_rows(groups, group_by, metrics, windows)
+    table = io.StringIO()
+    writer = csv.DictWriter(table, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows({key: "" if value is None else value for key, value in row.items()} for row in rows)
+    files.append(write_bytes_atomic(out / "table.csv", table.getvalue().encode()))
+    return Comparison(files, rows, _markdown(rows, group_by, metrics, windows))
