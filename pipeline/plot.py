@@ -75,7 +75,8 @@ def read_scalars(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"{path} is not a CSV of frames,value rows: it has {rows.shape[1]} columns")
     order = np.argsort(rows[:, 0], kind="stable")
     frames, values = rows[order, 0], rows[order, 1]
-    last = np.append(frames[1:] != frames[:-1], True)
+    last = np.ones(len(frames), dtype=bool)
+    last[:-1] = frames[1:] != frames[:-1]
     return frames[last], values[last]
 
 
