@@ -34,7 +34,7 @@ __all__ = ["Run", "Comparison", "read_scalars", "load_runs", "group_runs", "mean
 _ABSENT = object()  # OmegaConf.select's answer for a key the config does not have
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # runs compare by identity: arrays have no single truth value
 class Run:
     """One logged run: its folder, the values of the ``group_by`` keys (its variant), its seed and its curves."""
 
