@@ -49,8 +49,9 @@ def _run_collect(cfg) -> None:
         cfg.out, cfg.task, dict(cfg.policy_mix), cfg.seed, cfg.num_envs, cfg.num_workers,
         cfg.goal_index, cfg.action_noise_std, cfg.epsilon, cfg.max_episode_steps, cfg.progress,
     )
-    episodes = dataset.episodes()
-    success = episodes["next", "success"].amax(dim=(1, 2)).mean().item()
+    # shard by shard, so that the summary of a large dataset does not load it whole
+    successes = sum(shard["next", "success"].amax(dim=(1, 2)).sum().item() for shard in dataset.shards)
+    success = successes / dataset.num_episodes
     print(f"wrote {dataset.num_episodes} episodes of {cfg.task} to {dataset.root} (success rate {success:.2f})")
 
 
