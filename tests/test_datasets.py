@@ -129,3 +129,9 @@ def test_shard_plan():
         shard_plan({"oracle": 1}, 2)
     with pytest.raises(ValueError, match="at least one episode"):
         shard_plan({"expert": 0}, 2)
+
+
+def test_zero_count_labels_do_not_change_the_settings(dataset):
+    """The CLI lists every label (zeros included); the same episodes must resume, not be refused."""
+    again = _collect(dataset.root, policy_mix={**MIX, "expert_other_goal": 0, "other_task_expert": 0})
+    assert again.metadata["policy_mix"] == MIX and again.num_episodes == 5

@@ -75,7 +75,7 @@ def _settings(task, policy_mix, seed, num_envs, goal_index, action_noise_std, ep
     """What determines the data: a resumed collection must match it exactly."""
     return {
         "task": task,
-        "policy_mix": {label: int(count) for label, count in policy_mix.items()},
+        "policy_mix": {label: int(count) for label, count in policy_mix.items() if int(count) > 0},
         "seed": int(seed),
         "num_envs": int(num_envs),
         "goal_index": goal_index,
