@@ -17,18 +17,9 @@ import time
 
 import numpy as np
 import torch
-from tensordict.nn import TensorDictModule
-from torchrl.collectors import Collector
+from common import collector_frames_per_second, mlp
 
-from pipeline.envs import ACTION_DIM, OBS_DIM, make_batched_env, make_env, make_gym_env
-
-
-def mlp() -> torch.nn.Module:
-    torch.manual_seed(0)
-    return torch.nn.Sequential(
-        torch.nn.Linear(OBS_DIM, 64), torch.nn.Tanh(), torch.nn.Linear(64, 64), torch.nn.Tanh(),
-        torch.nn.Linear(64, ACTION_DIM), torch.nn.Tanh(),
-    )
+from pipeline.envs import make_batched_env, make_env, make_gym_env
 
 
 def raw_loop(task: str, num_envs: int, frames: int) -> float:
@@ -48,19 +39,9 @@ def raw_loop(task: str, num_envs: int, frames: int) -> float:
 
 
 def pipeline_collection(task: str, num_envs: int, frames: int, num_workers: int = 1) -> float:
-    """rewardpipe: make_env / make_batched_env and TorchRL's Collector."""
+    """rewardpipe: make_env (``num_envs=0``) or make_batched_env, and TorchRL's Collector."""
     env = make_env(task, seed=0) if num_envs == 0 else make_batched_env(task, num_envs, seed=0, num_workers=num_workers)
-    policy = TensorDictModule(mlp(), in_keys=["observation"], out_keys=["action"])
-    per_batch = max(num_envs, 1) * 100
-    collector = Collector(env, policy, frames_per_batch=per_batch, total_frames=-1)
-    batches = iter(collector)
-    next(batches)  # warm-up: first reset, lazy allocations
-    collected, start = 0, time.perf_counter()
-    while collected < frames:
-        collected += next(batches).numel()
-    rate = collected / (time.perf_counter() - start)
-    collector.shutdown()
-    return rate
+    return collector_frames_per_second(env, frames, max(num_envs, 1) * 100)
 
 
 def main() -> None:

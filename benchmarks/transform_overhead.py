@@ -12,40 +12,21 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
-import time
 
 import torch
-from tensordict.nn import TensorDictModule
-from torchrl.collectors import Collector
+from common import collector_frames_per_second
 
 from pipeline.data import collect_episodes
-from pipeline.envs import ACTION_DIM, OBS_DIM, make_batched_env
+from pipeline.envs import OBS_DIM, make_batched_env
 from pipeline.planners import MeanPath, Retrieval, SequenceModel, episode_states
 from transforms import SubgoalReward
-
-
-def mlp_policy() -> TensorDictModule:
-    torch.manual_seed(0)
-    net = torch.nn.Sequential(
-        torch.nn.Linear(OBS_DIM, 64), torch.nn.Tanh(), torch.nn.Linear(64, 64), torch.nn.Tanh(),
-        torch.nn.Linear(64, ACTION_DIM), torch.nn.Tanh(),
-    )
-    return TensorDictModule(net, in_keys=["observation"], out_keys=["action"])
 
 
 def seconds_per_frame(task: str, num_envs: int, frames: int, transform: SubgoalReward | None) -> float:
     env = make_batched_env(task, num_envs, seed=0)
     if transform is not None:
         env = env.append_transform(transform)
-    collector = Collector(env, mlp_policy(), frames_per_batch=num_envs * 50, total_frames=-1)
-    batches = iter(collector)
-    next(batches)
-    collected, start = 0, time.perf_counter()
-    while collected < frames:
-        collected += next(batches).numel()
-    elapsed = time.perf_counter() - start
-    collector.shutdown()
-    return elapsed / collected
+    return 1.0 / collector_frames_per_second(env, frames, num_envs * 50)
 
 
 def main() -> None:

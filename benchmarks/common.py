@@ -1,0 +1,34 @@
+"""What the collection benchmarks share: the small MLP policy and a timed Collector run."""
+from __future__ import annotations
+
+import time
+
+import torch
+from tensordict.nn import TensorDictModule
+from torchrl.collectors import Collector
+from torchrl.envs import EnvBase
+
+from pipeline.envs import ACTION_DIM, OBS_DIM
+
+
+def mlp() -> torch.nn.Module:
+    """The 64-64 tanh policy network every configuration runs (seeded, so all get the same one)."""
+    torch.manual_seed(0)
+    return torch.nn.Sequential(
+        torch.nn.Linear(OBS_DIM, 64), torch.nn.Tanh(), torch.nn.Linear(64, 64), torch.nn.Tanh(),
+        torch.nn.Linear(64, ACTION_DIM), torch.nn.Tanh(),
+    )
+
+
+def collector_frames_per_second(env: EnvBase, frames: int, frames_per_batch: int) -> float:
+    """Frames/s of TorchRL's Collector running :func:`mlp` on ``env``, after one warm-up batch."""
+    policy = TensorDictModule(mlp(), in_keys=["observation"], out_keys=["action"])
+    collector = Collector(env, policy, frames_per_batch=frames_per_batch, total_frames=-1)
+    batches = iter(collector)
+    next(batches)  # warm-up: first reset, lazy allocations
+    collected, start = 0, time.perf_counter()
+    while collected < frames:
+        collected += next(batches).numel()
+    rate = collected / (time.perf_counter() - start)
+    collector.shutdown()
+    return rate
