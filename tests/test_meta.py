@@ -30,7 +30,12 @@ def make_pairs(task: int, split: int = 0, num_pairs: int = 4, k: int = 3, dtype=
 
 
 def tasks(seeds, dtype=torch.float64, num_pairs=4):
-    """One ``(support, query)`` pair per task, from the same task's reward."""
+    """One ``(support, query)`` pair per task, from the same task's reward.
+
+    ``BradleyTerryLoss`` casts labels with ``.float()``, so its per-pair losses are float32 even
+    for a float64 model; their gradients stay float64 and the ``1 / P`` factor is exact in
+    float32 when ``P`` is a power of two, which keeps the 1e-10 comparisons meaningful.
+    """
     return [(make_pairs(task, 0, num_pairs, dtype=dtype), make_pairs(task, 1, num_pairs, dtype=dtype)) for task in seeds]
 
 

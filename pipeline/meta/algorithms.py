@@ -70,11 +70,12 @@ class MetaLearner(nn.Module):
       Rajeswaran et al.'s implicit MAML). Its update, ``psi <- psi - beta grad_psi sum_i
       L(psi_i)`` with ``psi_i`` after ``inner_steps`` inner steps, is exactly ``"maml"``'s
       computation with several inner steps: this implementation runs the same code, and the
-      name only records the report's variant in configs and logs.
+      name only records the report's variant in configs and logs. The report also allows Adam
+      inner steps here; differentiating through Adam is not implemented, so SGD it is.
 
     The maml-family losses are averaged over tasks (the report sums them; Adam's steps do not
-    depend on the gradient's scale, up to its eps). After :meth:`outer_step`, each parameter's ``.grad`` holds the
-    meta-gradient that was applied (for Reptile ``psi - mean_i psi_i``, stepped by SGD with
+    depend on the gradient's scale, up to its eps). After :meth:`outer_step`, each parameter's
+    ``.grad`` holds the meta-gradient that was applied (for Reptile ``psi - mean_i psi_i``, stepped by SGD with
     step size ``outer_lr``, which is the update above). The learner is an ``nn.Module`` so that
     its ``state_dict`` carries the reward model and any learned step sizes together.
 

@@ -98,21 +98,22 @@ class BradleyTerryLoss(LossModule):
         return returns[..., 0] - returns[..., 1]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        label = tensordict.get(self.tensor_keys.label).float()
+        label = tensordict.get(self.tensor_keys.label)
         if label.shape != tensordict.batch_size or not ((label >= 0) & (label <= 1)).all():
             raise ValueError(
                 f"label must be of shape {tuple(tensordict.batch_size)} with values in [0, 1], "
                 f"got shape {tuple(label.shape)}, values in [{label.min().item()}, {label.max().item()}]"
             )
         logits = self.logits(tensordict)
+        label = label.to(logits.dtype)  # the model's precision (float64 in the gradient tests)
         num_members, num_pairs = logits.shape
         weight = tensordict.get(self.tensor_keys.weight, None)
         if weight is None:
             weight = torch.ones_like(logits)
         elif weight.shape == (num_pairs,):
-            weight = weight.float().expand(num_members, num_pairs)
+            weight = weight.to(logits.dtype).expand(num_members, num_pairs)
         elif weight.shape == (num_pairs, num_members):
-            weight = weight.float().T
+            weight = weight.to(logits.dtype).T
         else:
             raise ValueError(
                 f"weight must have shape [{num_pairs}] or [{num_pairs}, {num_members}] (pairs, members), "
