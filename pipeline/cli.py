@@ -6,6 +6,7 @@ Usage::
     rewardpipe collect -m seed=0,1,2          # Hydra multirun: a sweep over seeds
     rewardpipe dataset num_workers=2          # seed 003's preference set, resumable
     rewardpipe train-reward task=drawer-open-v3 num_train_pairs=500
+    rewardpipe pretrain algorithm=reptile inner_steps=5 outer_lr=0.1   # meta-learned reward, resumable
     rewardpipe plot runs_glob='runs/train/**' out=figures/window-open   # curves and a table per variant
 
 Every combination of overrides is composed and checked before the first job starts, so a
@@ -82,6 +83,17 @@ def _run_train_reward(cfg) -> None:
           f"held-out accuracy {last['val/accuracy']:.3f}; checkpoint, queries and log.csv in {cfg.out}")
 
 
+def _run_pretrain(cfg) -> None:
+    from pipeline.meta.pretrain import pretrain_reward_model
+
+    run = pretrain_reward_model(cfg)
+    last = run.history[-1]
+    valid = f", valid post-adaptation accuracy {run.valid_history[-1]['val/post_adaptation/accuracy']:.3f}" if run.valid_history else ""
+    print(f"meta-trained a reward ensemble with {cfg.algorithm} for {last['step']} outer steps: query accuracy "
+          f"{last['train/pre_adaptation/accuracy']:.3f} pre, {last['train/post_adaptation/accuracy']:.3f} post adaptation"
+          f"{valid}; checkpoint, queries, log.csv and valid.csv in {cfg.out}")
+
+
 def _run_plot(cfg) -> None:
     from pipeline.plot import compare_runs, group_runs, load_runs
 
@@ -97,6 +109,7 @@ COMMANDS: dict[str, Callable] = {
     "train": _run_train,
     "dataset": _run_dataset,
     "train-reward": _run_train_reward,
+    "pretrain": _run_pretrain,
     "plot": _run_plot,
 }
 

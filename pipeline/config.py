@@ -14,7 +14,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from pipeline.envs import MAX_EPISODE_STEPS, NUM_GOALS, OBS_DIM, check_task
 
-__all__ = ["CollectConfig", "TrainPPOConfig", "DatasetConfig", "TrainRewardConfig", "PlotConfig", "SCHEMAS", "to_config", "register_schemas"]
+__all__ = ["CollectConfig", "TrainPPOConfig", "DatasetConfig", "TrainRewardConfig", "PretrainConfig", "PlotConfig", "SCHEMAS", "to_config", "register_schemas"]
 
 
 def _at_least(name: str, value, low) -> None:
@@ -381,6 +381,74 @@ class TrainRewardConfig:
 
 
 @dataclass
+class PretrainConfig:
+    """``rewardpipe pretrain`` (configs/pretrain.yaml): a reward ensemble meta-learned across a set's training tasks."""
+
+    dataset_root: str = MISSING
+    segment_length: int = MISSING
+    discounted_labels: bool = MISSING
+    teacher: str = MISSING
+    pairs_per_task: int = MISSING
+    support_pairs: int = MISSING
+    query_pairs: int = MISSING
+    ensemble_size: int = MISSING
+    hidden_dim: int = MISSING
+    algorithm: str = MISSING
+    inner_lr: float = MISSING
+    inner_steps: int = MISSING
+    outer_lr: float = MISSING
+    inner_optimizer: str = MISSING
+    learn_inner_lr: bool = MISSING
+    tasks_per_step: int = MISSING
+    outer_steps: int = MISSING
+    valid_every: int = MISSING
+    valid_adapt_pairs: int = MISSING
+    valid_heldout_pairs: int = MISSING
+    valid_adapt_steps: int = MISSING
+    heldout_episode_fraction: float = MISSING
+    checkpoint_every: int = MISSING
+    seed: int = MISSING
+    out: str = MISSING
+    progress: bool = MISSING
+
+    def __post_init__(self):
+        from pipeline.data.preference_sets import DatasetError, read_recipe
+        from pipeline.meta import META_ALGORITHMS, MetaLearner
+        from pipeline.preferences import make_teacher
+        from pipeline.rewards.model import RewardModel
+
+        if self.algorithm not in META_ALGORITHMS:
+            raise ValueError(f"algorithm must be one of {', '.join(META_ALGORITHMS)}, got {self.algorithm!r}")
+        # The learner's own checks of its hyperparameters, on a 1-unit model: nothing to duplicate here.
+        MetaLearner(RewardModel(hidden_dim=1), self.algorithm, self.inner_lr, self.inner_steps, self.outer_lr,
+                    self.inner_optimizer, self.learn_inner_lr)
+        make_teacher(self.teacher)  # a preset name
+        for name in ("segment_length", "pairs_per_task", "support_pairs", "query_pairs", "ensemble_size", "hidden_dim",
+                     "tasks_per_step", "outer_steps", "valid_adapt_pairs", "valid_heldout_pairs", "valid_adapt_steps",
+                     "checkpoint_every"):
+            _at_least(name, getattr(self, name), 1)
+        _at_least("valid_every", self.valid_every, 0)
+        if self.support_pairs + self.query_pairs > self.pairs_per_task:
+            raise ValueError(f"support_pairs + query_pairs = {self.support_pairs + self.query_pairs} must be <= "
+                             f"pairs_per_task={self.pairs_per_task} (both are drawn from a task's pairs, disjoint)")
+        if not 0.0 < self.heldout_episode_fraction < 1.0:
+            raise ValueError(f"heldout_episode_fraction must be in (0, 1), got {self.heldout_episode_fraction}")
+        recipe = read_recipe(self.dataset_root)
+        if not recipe.train_tasks:
+            raise DatasetError(f"preference set {self.dataset_root} has no train tasks to meta-train on")
+        if self.tasks_per_step > len(recipe.train_tasks):
+            raise ValueError(f"tasks_per_step={self.tasks_per_step} exceeds the {len(recipe.train_tasks)} train tasks "
+                             f"of {self.dataset_root}")
+        if self.valid_every and not recipe.valid_tasks:
+            raise DatasetError(f"preference set {self.dataset_root} has no valid tasks; set valid_every=0 to skip validation")
+        if self.segment_length > recipe.max_episode_steps:
+            raise ValueError(
+                f"segment_length={self.segment_length} is longer than the episodes of {self.dataset_root} "
+                f"({recipe.max_episode_steps} steps)"
+            )
+
+
+@dataclass
 class PlotConfig:
     """``rewardpipe plot`` (configs/plot.yaml): curves and a window table comparing variants of logged runs."""
 
@@ -404,7 +472,7 @@ class PlotConfig:
 
 SCHEMAS = {
     "collect": CollectConfig, "train": TrainPPOConfig, "dataset": DatasetConfig, "train_reward": TrainRewardConfig,
-    "plot": PlotConfig,
+    "plot": PlotConfig, "pretrain": PretrainConfig,
 }
 
 

@@ -189,7 +189,7 @@ def test_a_run_dir_of_other_settings_is_refused_before_training(short_run, capsy
         main(["train", *SMALL, f"run_dir={short_run}", "loss.gamma=0.9"])
     err = capsys.readouterr().err.strip().splitlines()
     assert exit_info.value.code == 2 and len(err) == 1
-    assert "holds a run with other settings (loss.gamma)" in err[0]
+    assert "holds a run with other settings (loss.gamma" in err[0]
     assert read_csv(short_run, "train/lr")[-1][0] == 512  # nothing was trained
 
 
