@@ -1,4 +1,6 @@
 """TaskOneHot against pytorch/rl's transform checklist (STYLE.md)."""
+import functools
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -59,8 +61,12 @@ def test_one_task_per_env_in_serial_env():
     assert ids.tolist() == [[1.0, 0.0], [0.0, 1.0]]
 
 
+def _reach_with_task_id(task_index, num_tasks):
+    return TransformedEnv(make_env("reach-v3"), TaskOneHot(task_index, num_tasks))
+
+
 def test_in_parallel_env_workers():
-    env = ParallelEnv(2, lambda: TransformedEnv(make_env("reach-v3"), TaskOneHot(1, 2)), mp_start_method="spawn")
+    env = ParallelEnv(2, functools.partial(_reach_with_task_id, 1, 2), mp_start_method="spawn")
     try:
         assert env.rollout(2)["observation"][..., -2:].reshape(-1, 2).tolist() == [[0.0, 1.0]] * 4
     finally:
