@@ -114,13 +114,15 @@ COMMANDS: dict[str, Callable] = {
 }
 
 
-def _sweep_combinations(overrides: Sequence[str]) -> list[list[str]]:
+def _sweep_combinations(overrides: Sequence[str], multirun: bool) -> list[list[str]]:
     """Expand Hydra sweep overrides (``seed=0,1,2``, ``range(3)``) into plain override lists."""
     choices = []
     for override in OverridesParser.create().parse_overrides(list(overrides)):
         if override.is_hydra_override():
             continue
         key = override.get_key_element()
+        if override.is_sweep_override() and not multirun:
+            raise ConfigError(f"{override.input_line!r} is a sweep: add -m to sweep, or quote a value that holds commas: {key}=\'...\'")
         values = list(override.sweep_string_iterator()) if override.is_sweep_override() else [override.get_value_element_as_str()]
         choices.append([f"{key}={value}" for value in values])
     return [list(combination) for combination in itertools.product(*choices)]
@@ -163,7 +165,7 @@ def check_command_line(command: str, overrides: Sequence[str]) -> list:
         try:
             base = compose(config_name=config_name(command))
             _check_keys_exist(command, plain, base)
-            combinations = _sweep_combinations(plain)
+            combinations = _sweep_combinations(plain, multirun=len(plain) < len(overrides))
         except ConfigError:
             raise
         except Exception as error:

@@ -21,6 +21,7 @@ def rewardpipe(*args, cwd=None):
         (["collect", "epsilon=1.5"], "rewardpipe collect: error: epsilon must be in [0, 1], got 1.5"),
         (["collect", "-m", "seed=0,1", "goal_index=50"], "rewardpipe collect: error: goal_index must be null or in [0, 50), got 50"),
         (["collect", "policy_mix.expert=0"], "rewardpipe collect: error: policy_mix must ask for at least one episode"),
+        (["collect", "seed=1,2"], "rewardpipe collect: error: 'seed=1,2' is a sweep: add -m to sweep"),
         (["colect"], "rewardpipe: error: unknown command 'colect'; did you mean 'collect'?"),
     ],
 )
