@@ -38,7 +38,17 @@ from pipeline.rl.models import RunningNorm
 __all__ = ["ReplayBufferHook", "ObservationStatsHook", "EpisodeStats", "OptimizationStats", "Evaluation", "resume"]
 
 
-class ReplayBufferHook(TrainerHookBase):
+class _StatelessHook(TrainerHookBase):
+    """A hook with nothing to checkpoint: what it holds is rebuilt from the run."""
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        pass
+
+
+class ReplayBufferHook(_StatelessHook):
     """Feeds the optimisation steps from a replay buffer.
 
     Each collected batch is flattened into the buffer; each optimisation step samples
@@ -69,18 +79,12 @@ class ReplayBufferHook(TrainerHookBase):
     def sample(self, batch: TensorDictBase) -> TensorDictBase:
         return self.replay_buffer.sample()
 
-    def state_dict(self) -> dict[str, Any]:
-        return {}
-
-    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        pass
-
     def register(self, trainer: Trainer, name: str = "replay_buffer") -> None:
         trainer.register_op("batch_process", self.extend)
         trainer.register_op("process_optim_batch", self.sample)
 
 
-class ObservationStatsHook(TrainerHookBase):
+class ObservationStatsHook(_StatelessHook):
     """Updates an observation normaliser with each collected batch, after that batch's optimisation steps.
 
     Updating after the steps keeps the normalisation that produced the batch's actions
@@ -103,18 +107,12 @@ class ObservationStatsHook(TrainerHookBase):
         self.obs_norm.update(self._observations)
         self._observations = None
 
-    def state_dict(self) -> dict[str, Any]:
-        return {}
-
-    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        pass
-
     def register(self, trainer: Trainer, name: str = "observation_stats") -> None:
         trainer.register_op("batch_process", self.keep)
         trainer.register_op("post_steps", self.update)
 
 
-class EpisodeStats(TrainerHookBase):
+class EpisodeStats(_StatelessHook):
     """Logs the env return and the success of the episodes that ended in a collected batch.
 
     An episode succeeds if ``success`` was set at any of its steps (Meta-World's
@@ -176,17 +174,11 @@ class EpisodeStats(TrainerHookBase):
             "log_pbar": True,  # also on the Trainer's progress bar
         }
 
-    def state_dict(self) -> dict[str, Any]:
-        return {}
-
-    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        pass
-
     def register(self, trainer: Trainer, name: str = "episode_stats") -> None:
         trainer.register_op("pre_steps_log", self)
 
 
-class OptimizationStats(TrainerHookBase):
+class OptimizationStats(_StatelessHook):
     """Logs a batch's mean losses and diagnostics under ``train/``, the learning rate, and frames/s.
 
     ``time/fps`` is the end-to-end rate (collection and updates) since the previous batch,
@@ -208,12 +200,6 @@ class OptimizationStats(TrainerHookBase):
         out["time/fps"] = (frames - self._last[0]) / (now - self._last[1])
         self._last = (frames, now)
         return out
-
-    def state_dict(self) -> dict[str, Any]:
-        return {}
-
-    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        pass
 
     def register(self, trainer: Trainer, name: str = "optimization_stats") -> None:
         self._trainer = trainer
