@@ -33,6 +33,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers.csv import CSVLogger
 from torchrl.trainers import Trainer, TrainerHookBase
 
+from pipeline.io import write_bytes_atomic
 from pipeline.rl.models import RunningNorm
 
 __all__ = ["ReplayBufferHook", "ObservationStatsHook", "EpisodeStats", "OptimizationStats", "Evaluation", "resume"]
@@ -289,7 +290,7 @@ def _drop_rows_after(scalars: Path, frames: int) -> None:
     """Remove the CSV rows logged after ``frames`` (by a run killed after its last checkpoint)."""
     for path in scalars.rglob("*.csv"):
         rows = path.read_text().splitlines(keepends=True)
-        path.write_text("".join(row for row in rows if int(row.split(",", 1)[0]) <= frames))
+        write_bytes_atomic(path, "".join(row for row in rows if int(row.split(",", 1)[0]) <= frames).encode())
 
 
 def resume(trainer: Trainer) -> bool:

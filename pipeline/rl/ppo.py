@@ -46,6 +46,7 @@ from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 from torchrl.trainers import DefaultOptimizationStepper, LRSchedulerHook, Trainer
 
 from pipeline.envs import make_batched_env, make_env
+from pipeline.io import write_bytes_atomic
 from pipeline.rl.hooks import (
     EpisodeStats,
     Evaluation,
@@ -233,8 +234,7 @@ def _claim_run_dir(cfg) -> None:
                 f"{cfg.run_dir} holds a run with other settings ({', '.join(changed)}); "
                 "resume it with those or pick another run_dir"
             )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(OmegaConf.to_yaml(resolved))
+    write_bytes_atomic(path, OmegaConf.to_yaml(resolved).encode())
 
 
 def train_ppo(cfg) -> Trainer:
