@@ -94,6 +94,16 @@ def _run_pretrain(cfg) -> None:
           f"{valid}; checkpoint, queries, log.csv and valid.csv in {cfg.out}")
 
 
+def _run_adapt(cfg) -> None:
+    from pipeline.meta.adapt import adapt_reward_model
+
+    result = adapt_reward_model(cfg).result
+    print(f"adapted {cfg.init} to {cfg.task} on {result['num_queries']} {cfg.method} queries and "
+          f"{result['num_prior_pairs']} prior pairs ({cfg.prior}) for {cfg.steps} SGD steps: held-out accuracy "
+          f"{result['pre_adaptation/accuracy']:.3f} before, {result['post_adaptation/accuracy']:.3f} after; "
+          f"ensemble, queries and result.json in {cfg.out}")
+
+
 def _run_plot(cfg) -> None:
     from pipeline.plot import compare_runs, group_runs, load_runs
 
@@ -110,6 +120,7 @@ COMMANDS: dict[str, Callable] = {
     "dataset": _run_dataset,
     "train-reward": _run_train_reward,
     "pretrain": _run_pretrain,
+    "adapt": _run_adapt,
     "plot": _run_plot,
 }
 

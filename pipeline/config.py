@@ -14,7 +14,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from pipeline.envs import MAX_EPISODE_STEPS, NUM_GOALS, OBS_DIM, check_task
 
-__all__ = ["CollectConfig", "TrainPPOConfig", "DatasetConfig", "TrainRewardConfig", "PretrainConfig", "PlotConfig", "SCHEMAS", "to_config", "register_schemas"]
+__all__ = ["CollectConfig", "TrainPPOConfig", "DatasetConfig", "TrainRewardConfig", "PretrainConfig", "AdaptConfig", "PlotConfig", "SCHEMAS", "to_config", "register_schemas"]
 
 
 def _at_least(name: str, value, low) -> None:
@@ -449,6 +449,73 @@ class PretrainConfig:
 
 
 @dataclass
+class AdaptConfig:
+    """``rewardpipe adapt`` (configs/adapt.yaml): a reward ensemble adapted to one valid task from K chosen queries."""
+
+    dataset_root: str = MISSING
+    task: str = MISSING
+    init: str = MISSING
+    ensemble_size: int = MISSING
+    hidden_dim: int = MISSING
+    segment_length: int = MISSING
+    discounted_labels: bool = MISSING
+    teacher: str = MISSING
+    heldout_episode_fraction: float = MISSING
+    num_candidates: int = MISSING
+    num_queries: int = MISSING
+    method: str = MISSING
+    prior: str = MISSING
+    num_prior_pairs: int = MISSING
+    prior_reward_scale: float = MISSING
+    prior_sampling_weight: int = MISSING
+    num_heldout_pairs: int = MISSING
+    steps: int = MISSING
+    lr: float = MISSING
+    seed: int = MISSING
+    out: str = MISSING
+
+    def __post_init__(self):
+        from pipeline.data.preference_sets import DatasetError, read_recipe
+        from pipeline.meta.queries import QUERY_METHODS
+        from pipeline.preferences import make_teacher
+        from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
+
+        check_task(self.task)
+        make_teacher(self.teacher)  # a preset name
+        if self.method not in QUERY_METHODS:
+            raise ValueError(f"method must be one of {', '.join(QUERY_METHODS)}, got {self.method!r}")
+        if self.prior not in ("none", "mixed", "reweighted"):
+            raise ValueError(f"prior must be one of none, mixed, reweighted, got {self.prior!r}")
+        for name in ("ensemble_size", "hidden_dim", "segment_length", "num_candidates", "num_queries", "num_prior_pairs",
+                     "prior_sampling_weight", "num_heldout_pairs", "steps"):
+            _at_least(name, getattr(self, name), 1)
+        if self.num_queries > self.num_candidates:
+            raise ValueError(f"num_queries={self.num_queries} exceeds the num_candidates={self.num_candidates} candidate "
+                             f"pairs it is chosen from; ask for more num_candidates")
+        for name in ("lr", "prior_reward_scale"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 < self.heldout_episode_fraction < 1.0:
+            raise ValueError(f"heldout_episode_fraction must be in (0, 1), got {self.heldout_episode_fraction}")
+        recipe = read_recipe(self.dataset_root)
+        for split in ("valid", "valid_prior") if self.prior != "none" else ("valid",):
+            if self.task not in recipe.tasks(split):
+                tasks = ", ".join(recipe.tasks(split)) or "none"
+                raise DatasetError(f"preference set {self.dataset_root} has no {split} task {self.task!r}; its {split} tasks: {tasks}")
+        if self.segment_length > recipe.max_episode_steps:
+            raise ValueError(
+                f"segment_length={self.segment_length} is longer than the episodes of {self.dataset_root} "
+                f"({recipe.max_episode_steps} steps)"
+            )
+        if self.init != "scratch":
+            saved = RewardEnsemble.from_checkpoint(self.init).architecture
+            asked = RewardArchitecture(hidden_dim=self.hidden_dim, num_members=self.ensemble_size)
+            if saved != asked:
+                raise ValueError(f"{self.init} holds a checkpoint of {saved}, this run asks for {asked}; "
+                                 f"set hidden_dim and ensemble_size to match it")
+
+
+@dataclass
 class PlotConfig:
     """``rewardpipe plot`` (configs/plot.yaml): curves and a window table comparing variants of logged runs."""
 
@@ -472,7 +539,7 @@ class PlotConfig:
 
 SCHEMAS = {
     "collect": CollectConfig, "train": TrainPPOConfig, "dataset": DatasetConfig, "train_reward": TrainRewardConfig,
-    "plot": PlotConfig, "pretrain": PretrainConfig,
+    "plot": PlotConfig, "pretrain": PretrainConfig, "adapt": AdaptConfig,
 }
 
 
