@@ -95,7 +95,7 @@ def _run_pretrain(cfg) -> None:
 
 
 def _run_adapt(cfg) -> None:
-    from pipeline.meta.adapt import adapt_reward_model
+    from pipeline.meta.adaptation import adapt_reward_model
 
     result = adapt_reward_model(cfg).result
     print(f"adapted {cfg.init} to {cfg.task} on {result['num_queries']} {cfg.method} queries and "
