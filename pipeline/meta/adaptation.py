@@ -55,7 +55,7 @@ from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, mak
 from pipeline.rewards.bradley_terry import evaluate_reward_model
 from pipeline.rewards.model import RewardEnsemble
 # The from-scratch job's seeding, split and labelling helpers, not copies.
-from pipeline.rewards.train import _stream, label_pairs, split_episodes
+from pipeline.rewards.train import label_pairs, seeded_generator, split_episodes
 
 __all__ = ["AdaptRun", "adapt_reward_model", "initial_ensemble"]
 
@@ -107,7 +107,7 @@ def adapt_reward_model(cfg: AdaptConfig) -> AdaptRun:
     """
     out = Path(cfg.out)
     model = initial_ensemble(cfg)
-    data, choice = _stream(cfg.seed, _DATA_STREAM), _stream(cfg.seed, _CHOICE_STREAM)
+    data, choice = seeded_generator(cfg.seed, _DATA_STREAM), seeded_generator(cfg.seed, _CHOICE_STREAM)
     discount = HS22_DISCOUNT if cfg.discounted_labels else 1.0
     teacher, oracle = make_teacher(cfg.teacher, discount=discount), make_teacher("oracle", discount=discount)
     k = cfg.segment_length

@@ -51,7 +51,7 @@ from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, mak
 from pipeline.rewards.bradley_terry import evaluate_reward_model
 from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
 # The from-scratch job's helpers: the same seeding, settings check and state reading, not copies.
-from pipeline.rewards.train import _load_state, _open_run, _stream, label_pairs, split_episodes
+from pipeline.rewards.train import label_pairs, load_training_state, open_run, seeded_generator, split_episodes
 
 __all__ = ["PretrainRun", "INNER_LRS_SCHEMA", "pretrain_reward_model"]
 
@@ -94,7 +94,7 @@ def _read_resume_point(path: Path, architecture: RewardArchitecture) -> dict | N
     """The saved state, or ``None`` for a new run; a state of another architecture is a one-line ``ValueError``."""
     if not path.exists():
         return None
-    state = _load_state(path)
+    state = load_training_state(path)
     saved = RewardArchitecture(**state["architecture"])
     if saved != architecture:
         raise ValueError(f"{path} holds a checkpoint of {saved}, this run builds {architecture}; pick another out= or delete it")
@@ -114,7 +114,7 @@ def _concat(tables: list[QueryTable]) -> QueryTable:
 
 def _draw_queries(cfg: PretrainConfig, train_tasks, valid_tasks) -> tuple[QueryTable, QueryTable | None, QueryTable | None]:
     """Every task's pairs, drawn in a fixed order (training tasks, then valid tasks) from one stream."""
-    data = _stream(cfg.seed, _DATA_STREAM)
+    data = seeded_generator(cfg.seed, _DATA_STREAM)
     discount = HS22_DISCOUNT if cfg.discounted_labels else 1.0
     teacher, oracle = make_teacher(cfg.teacher, discount=discount), make_teacher("oracle", discount=discount)
     k = cfg.segment_length
@@ -207,7 +207,7 @@ def pretrain_reward_model(cfg: PretrainConfig) -> PretrainRun:
     out = Path(cfg.out)
     architecture = _architecture(cfg)
     state = _read_resume_point(out / STATE, architecture)
-    _open_run(out, _settings(cfg))
+    open_run(out, _settings(cfg))
     recipe = read_recipe(cfg.dataset_root)
     train_tasks = recipe.train_tasks
     valid_tasks = recipe.valid_tasks if cfg.valid_every else ()
@@ -230,7 +230,7 @@ def pretrain_reward_model(cfg: PretrainConfig) -> PretrainRun:
     model = RewardEnsemble(hidden_dim=cfg.hidden_dim, num_members=cfg.ensemble_size, seed=cfg.seed)
     learner = MetaLearner(model, cfg.algorithm, cfg.inner_lr, cfg.inner_steps, cfg.outer_lr, cfg.inner_optimizer,
                           cfg.learn_inner_lr)
-    sampler = _stream(cfg.seed, _SAMPLER_STREAM)
+    sampler = seeded_generator(cfg.seed, _SAMPLER_STREAM)
     history: list[dict[str, float]] = []
     valid_history: list[dict[str, float]] = []
     if state is not None:

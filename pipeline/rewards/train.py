@@ -54,7 +54,15 @@ from pipeline.preferences import (
 from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model, fit_epoch
 from pipeline.rewards.model import RewardEnsemble
 
-__all__ = ["RewardRun", "split_episodes", "label_pairs", "train_reward_from_scratch"]
+__all__ = [
+    "RewardRun",
+    "seeded_generator",
+    "split_episodes",
+    "label_pairs",
+    "open_run",
+    "load_training_state",
+    "train_reward_from_scratch",
+]
 
 SETTINGS, STATE, MODEL, LOG = "settings.json", "training_state.pt", "reward_ensemble.safetensors", "log.csv"
 TRAIN_QUERIES, HELDOUT_QUERIES = "queries_train.safetensors", "queries_heldout.safetensors"
@@ -74,7 +82,7 @@ class RewardRun:
     history: list[dict[str, float]]
 
 
-def _stream(seed: int, stream: int) -> torch.Generator:
+def seeded_generator(seed: int, stream: int) -> torch.Generator:
     """An independent generator per use of ``seed`` (data draws vs minibatch shuffles)."""
     return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, stream]).generate_state(1)[0]))
 
@@ -124,7 +132,7 @@ def _settings(cfg: TrainRewardConfig) -> dict:
     return {name: value for name, value in dataclasses.asdict(cfg).items() if name not in _RESUMABLE}
 
 
-def _open_run(out: Path, settings: dict) -> None:
+def open_run(out: Path, settings: dict) -> None:
     """Write the run's settings, or check that a run being resumed has the same ones."""
     path = out / SETTINGS
     if path.exists():
@@ -136,7 +144,7 @@ def _open_run(out: Path, settings: dict) -> None:
     write_json_atomic(path, settings)
 
 
-def _load_state(path: Path) -> dict:
+def load_training_state(path: Path) -> dict:
     try:
         return torch.load(path, weights_only=True)
     except (RuntimeError, EOFError, OSError, pickle.UnpicklingError) as error:
@@ -173,14 +181,14 @@ def train_reward_from_scratch(cfg: TrainRewardConfig) -> RewardRun:
             (:class:`~pipeline.data.DatasetError`) or a damaged training state.
     """
     out = Path(cfg.out)
-    _open_run(out, _settings(cfg))
+    open_run(out, _settings(cfg))
     episodes = load_task_episodes(cfg.dataset_root, cfg.split, cfg.task)
     k = cfg.segment_length
 
     # --- pairs and labels: drawn once, then read back from the query tables ---
-    state = _load_state(out / STATE) if (out / STATE).exists() else None
+    state = load_training_state(out / STATE) if (out / STATE).exists() else None
     if state is None:
-        data = _stream(cfg.seed, _DATA_STREAM)
+        data = seeded_generator(cfg.seed, _DATA_STREAM)
         train_index, heldout_index = split_episodes(len(episodes), cfg.heldout_episode_fraction, data)
         discount = HS22_DISCOUNT if cfg.discounted_labels else 1.0
         teacher, oracle = make_teacher(cfg.teacher, discount=discount), make_teacher("oracle", discount=discount)
@@ -197,7 +205,7 @@ def train_reward_from_scratch(cfg: TrainRewardConfig) -> RewardRun:
     # --- model, optimizer, resume point ---
     model = RewardEnsemble(hidden_dim=cfg.hidden_dim, num_members=cfg.ensemble_size, seed=cfg.seed)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    shuffle = _stream(cfg.seed, _SHUFFLE_STREAM)
+    shuffle = seeded_generator(cfg.seed, _SHUFFLE_STREAM)
     history: list[dict[str, float]] = []
     if state is not None:
         model.load_state_dict(state["model"])
