@@ -1,0 +1,37 @@
+"""A tiny preference set and query table shared by the labelling tests (rendered at 32x32, one frame a clip)."""
+import json
+import urllib.error
+import urllib.request
+
+import torch
+
+from pipeline.data.preference_sets import PreferenceSetRecipe, build_preference_set, load_task_episodes
+from pipeline.preferences import QueryTable, sample_pairs
+
+TASK, STEPS, K = "drawer-open-v3", 12, 4
+RENDER = dict(width=32, height=32, frame_stride=4)  # a 4-step segment is one frame
+
+
+def build_set(root):
+    recipe = PreferenceSetRecipe(train_tasks=("reach-v3",), valid_tasks=(TASK,), num_goals=1,
+                                 policy_mix={"expert": 2, "random": 2}, prior_policy_mix={"expert": 1}, num_envs=2,
+                                 max_episode_steps=STEPS)
+    build_preference_set(root, recipe, progress=False)
+    return root
+
+
+def query_table(root, num_queries=4, seed=0) -> QueryTable:
+    episodes = load_task_episodes(root, "valid", TASK)
+    pairs = sample_pairs(episodes, num_queries, K, torch.Generator().manual_seed(seed))
+    return QueryTable.from_pairs(TASK, pairs, K, first_query_id=10)
+
+
+def request(url, body=None, content_type="application/json", headers=None):
+    """``(status, body)`` of a GET (``body=None``) or a POST of ``body`` (bytes, or JSON-encoded)."""
+    data = body if body is None or isinstance(body, bytes) else json.dumps(body).encode()
+    req = urllib.request.Request(url, data=data, headers={"Content-Type": content_type, **(headers or {})})
+    try:
+        with urllib.request.urlopen(req, timeout=60) as response:
+            return response.status, response.read()
+    except urllib.error.HTTPError as error:
+        return error.code, error.read()

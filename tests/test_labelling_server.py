@@ -1,0 +1,200 @@
+"""The labelling server over HTTP: clips, answers, refused requests (nothing written), resume, the online
+labeler, replayed clips, and the person's two commands (rewardpipe label, then rewardpipe adapt labels=...)."""
+import io
+import json
+import queue
+import re
+import threading
+import time
+
+import pytest
+import torch
+from PIL import Image
+
+from pipeline.cli import main
+from pipeline.config import LabelConfig
+from pipeline.labelling import AnswerLog, HumanLabeler, LabelServer, RenderSettings, ReplayRenderer, Session, read_answers
+from pipeline.labelling.serve import serve_table
+from pipeline.preferences import QueryTable, make_teacher
+from tests.labelling_data import K, RENDER, TASK, build_set, query_table, request
+
+
+@pytest.fixture(scope="module")
+def dataset_root(tmp_path_factory):
+    return build_set(tmp_path_factory.mktemp("labelling") / "set")
+
+
+@pytest.fixture(scope="module")
+def renderer(dataset_root):
+    renderer = ReplayRenderer(dataset_root, "valid", TASK, RenderSettings(**RENDER))
+    yield renderer
+    renderer.close()
+
+
+def _serve(path, table, renderer, name="batch"):
+    server = LabelServer(AnswerLog(path), port=0, render_ahead=1).start()
+    server.publish(Session(name, table, renderer))
+    return server
+
+
+@pytest.fixture
+def served(dataset_root, renderer, tmp_path):
+    table = query_table(dataset_root)
+    server = _serve(tmp_path / "answers.jsonl", table, renderer)
+    yield server, table
+    server.stop()
+
+
+def _answer(server, query_id, label, session="batch"):
+    return request(server.url + "api/answer", {"session": session, "query_id": query_id, "label": label})
+
+
+def test_state_clips_and_answers(served):
+    server, table = served
+    status, body = request(server.url + "api/state")
+    state = json.loads(body)
+    assert status == 200 and (state["task"], state["session"], state["answered"], state["total"]) == (TASK, "batch", 0, 4)
+    assert state["query"]["query_id"] == 10 and state["query"]["frames"] == 1
+    status, clip = request(server.url + state["query"]["left"].lstrip("/"))
+    assert status == 200 and Image.open(io.BytesIO(clip)).size == (32, 32)
+    status, body = _answer(server, 10, "left")
+    assert status == 200 and json.loads(body)["query"]["query_id"] == 11 and json.loads(body)["answered"] == 1
+    answer, = read_answers(server.log.path)
+    assert (answer.query_id, answer.value, list(answer.episode_index)) == (10, 1.0, table.rows["episode_index"][0].tolist())
+    status, page = request(server.url)
+    assert status == 200 and b'id="btn-left"' in page
+
+
+@pytest.mark.parametrize("path, body, content_type, status, reason", [
+    ("api/answer", {"session": "batch", "query_id": 99, "label": "left"}, "application/json", 404, "unknown query id 99 in session 'batch'"),
+    ("api/answer", {"session": "other", "query_id": 10, "label": "left"}, "application/json", 404, "unknown session 'other'; open sessions: batch"),
+    ("api/answer", {"session": "batch", "query_id": 10, "label": "up"}, "application/json", 400, "label must be one of left, right, equal, skip, got 'up'"),
+    ("api/answer", {"session": "batch", "query_id": "10", "label": "left"}, "application/json", 400, "session must be a string and query_id an integer"),
+    ("api/answer", {"session": "batch", "query_id": 10}, "application/json", 400, "an answer is a JSON object with exactly session, query_id, label; got ['query_id', 'session']"),
+    ("api/answer", [1, 2], "application/json", 400, "an answer is a JSON object with exactly session, query_id, label; got list"),
+    ("api/answer", b'{"session": "batch", ', "application/json", 400, "the body is not JSON"),
+    ("api/answer", b"x" * 5000, "application/json", 413, "an answer is at most 1024 bytes, got 5000"),
+    ("api/answer", {"session": "batch", "query_id": 10, "label": "left"}, "text/plain", 415, "an answer is sent as application/json, got text/plain"),
+    ("api/clip?session=batch&query_id=10&side=up", None, "application/json", 400, "side must be left or right"),
+    ("api/clip?session=batch&query_id=7&side=left", None, "application/json", 404, "unknown query id 7 in session 'batch'"),
+    ("static/%2e%2e/server.py", None, "application/json", 403, "'../server.py' is outside the static folder"),
+    ("static/nothing.js", None, "application/json", 404, "no static file 'nothing.js'"),
+])
+def test_bad_requests_are_refused_with_a_reason_and_nothing_written(served, path, body, content_type, status, reason):
+    server, _ = served
+    got, response = request(server.url + path, body, content_type)
+    assert got == status and json.loads(response)["error"].startswith(reason)
+    assert server.log.path.read_bytes() == b""
+
+
+def test_a_second_answer_to_a_query_is_refused(served):
+    server, _ = served
+    assert _answer(server, 10, "equal")[0] == 200
+    before = server.log.path.read_bytes()
+    status, body = _answer(server, 10, "left")
+    assert status == 409 and json.loads(body)["error"] == "query 10 of session 'batch' is already answered"
+    assert server.log.path.read_bytes() == before
+
+
+def test_a_restarted_server_resumes_at_the_first_unanswered_query(dataset_root, renderer, tmp_path):
+    table, path = query_table(dataset_root), tmp_path / "answers.jsonl"
+    server = _serve(path, table, renderer)
+    for query_id, label in ((10, "left"), (11, "skip")):
+        assert _answer(server, query_id, label)[0] == 200
+    server.stop()
+    server = _serve(path, table, renderer)
+    try:
+        state = json.loads(request(server.url + "api/state")[1])
+        assert state["answered"] == 2 and state["query"]["query_id"] == 12
+        assert _answer(server, 11, "left")[0] == 409
+    finally:
+        server.stop()
+    assert [a.query_id for a in read_answers(path)] == [10, 11]
+
+
+def test_the_human_labeler_waits_then_skips_or_falls_back_to_a_teacher(dataset_root, renderer, tmp_path):
+    table = query_table(dataset_root)
+    rewards = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0], [0.0, 1.0]]).unsqueeze(-1).expand(4, 2, K).contiguous()
+    server = LabelServer(AnswerLog(tmp_path / "answers.jsonl"), port=0).start()
+    try:
+        def person():  # answers the first two queries of the session, then walks away
+            for query_id, label in ((10, "right"), (11, "equal")):
+                while _answer(server, query_id, label, "round-0000")[0] == 404:  # until the session is published
+                    time.sleep(0.01)
+
+        for on_timeout, expected_labels, expected_keep in (
+            ("skip", [0.0, 0.5, 0.5, 0.5], [True, True, False, False]),
+            ("teacher", [0.0, 0.5, 1.0, 0.0], [True, True, True, True]),
+        ):
+            labeler = HumanLabeler(server, renderer, timeout_s=1.0, on_timeout=on_timeout, teacher=make_teacher("oracle"))
+            thread = threading.Thread(target=person)
+            thread.start()
+            labels, keep = labeler.label(rewards, queries=table, session="round-0000")  # the second call finds the answers given
+            thread.join()
+            assert labels.tolist() == expected_labels and keep.tolist() == expected_keep
+            assert server.sessions == {}  # withdrawn after the call
+    finally:
+        server.stop()
+    with pytest.raises(ValueError, match="on_timeout must be one of skip, teacher, got 'wait'"):
+        HumanLabeler(server, renderer, 1.0, on_timeout="wait")
+
+
+def test_replayed_clips_match_the_stored_episode_or_refuse(dataset_root, tmp_path):
+    renderer = ReplayRenderer(dataset_root, "valid", TASK, RenderSettings(width=32, height=24, frame_stride=2))
+    frames = renderer.render_segment(3, 4, K)
+    assert frames.shape == (2, 24, 32, 3) and frames.dtype.name == "uint8" and frames.std() > 0
+    renderer.observations = renderer.observations.clone()
+    renderer.observations[3, 5, 4] += 0.01  # the object's stored position, one step in
+    with pytest.raises(ValueError, match=r"replay of drawer-open-v3 episode 3 departs from the stored observations by 0.01 > tolerance 0.0001 at step 5"):
+        renderer.render_segment(3, 4, K)
+    with pytest.raises(ValueError, match=r"segment \(episode 4, start 0, length 4\) is outside 4 episodes of 12 steps"):
+        renderer.render_segment(4, 0, K)
+    renderer.close()
+
+
+def _label_config(dataset_root, queries, **overrides):
+    values = dict(queries=str(queries), dataset_root=str(dataset_root), split="valid", answers=None, session=None,
+                  host="127.0.0.1", port=0, camera="corner", fps=10.0, render_ahead=2, tolerance=1e-4, exit_when_done=True,
+                  **RENDER)
+    return LabelConfig(**{**values, **overrides})
+
+
+def test_a_person_labels_adapts_queries_then_adapt_uses_them(dataset_root, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    common = [f"dataset_root={dataset_root}", f"task={TASK}", f"segment_length={K}", "num_candidates=20", "num_queries=4",
+              "hidden_dim=8", "num_heldout_pairs=10", "heldout_episode_fraction=0.25", "steps=3"]
+    assert main(["adapt", *common, "out=oracle"]) == 0
+    queries = tmp_path / "oracle" / "queries_adapt.safetensors"
+    chosen = QueryTable.load(queries).rows["query_id"].tolist()
+    urls, summary = queue.Queue(), []
+    thread = threading.Thread(target=lambda: summary.append(serve_table(_label_config(dataset_root, queries), urls.put)))
+    thread.start()  # `rewardpipe label`'s job; its command line is checked in test_label_command_line_errors
+    url = urls.get(timeout=60)
+    for query_id, label in zip(chosen, ["left", "right", "skip", "equal"]):
+        assert request(url + "api/answer", {"session": "queries_adapt", "query_id": query_id, "label": label})[0] == 200
+    thread.join(60)
+    assert (summary[0].count, summary[0].total, summary[0].skipped) == (4, 4, 1)
+    answers = tmp_path / "oracle" / "answers.jsonl"
+    assert main(["adapt", *common, "out=person", f"labels={answers}"]) == 0
+    result = json.loads((tmp_path / "person" / "result.json").read_text())
+    assert result["num_adapt_pairs"] == 3 and result["labels"] == str(answers)
+    person = QueryTable.load(tmp_path / "person" / "queries_adapt.safetensors")
+    assert person.rows["query_id"].tolist() == [chosen[0], chosen[1], chosen[3]]
+    assert person.rows["label"].tolist() == [1.0, 0.0, 0.5] and person.teachers[-1] == "person"
+    with pytest.raises(SystemExit, match="2"):  # answers to the queries another seed chose
+        main(["adapt", *common, "out=other", "seed=1", f"labels={answers}"])
+    assert re.search(r"answers none of the 4 chosen queries|the answers are to another query table", capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("override, message", [
+    ("port=70000", "port must be in [0, 65535] (0: any free port), got 70000"),
+    ("split=test", "split must be one of train, valid, valid_prior, got 'test'"),
+    ("frame_stride=0", "frame_stride must be in [1, 500], got 0"),
+    ("queries=null", "queries must name a query table to label"),
+])
+def test_label_command_line_errors(override, message, dataset_root, tmp_path, capsys):
+    table = query_table(dataset_root)
+    table.save(tmp_path / "q.safetensors")
+    assert main(["label", f"queries={tmp_path / 'q.safetensors'}", f"dataset_root={dataset_root}", override]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"rewardpipe label: error: {message}")
