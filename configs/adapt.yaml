@@ -21,6 +21,7 @@ heldout_episode_fraction: 0.2   # share of the task's valid episodes held out fo
 num_candidates: 500       # pairs of the adaptation episodes drawn and labelled as the pool to choose from
 num_queries: 25           # K, the pairs chosen from the pool to adapt on (e.g. 10, 25, 50, 100)
 method: disagreement      # uniform | disagreement (std over members of P) | entropy (of the members' mean P)
+labels: null              # a person's answers.jsonl (rewardpipe label on this run's queries_adapt.safetensors): they replace the teacher's labels of the chosen queries; unanswered and skipped ones are dropped
 
 # --- prior-policy data (the set's valid_prior split) ---
 prior: none               # none | mixed (prior episodes join the pool of extra pairs) | reweighted (and their rewards scaled)

@@ -1,4 +1,4 @@
-# rewardpipe train: the default training config is PPO (configs/train_ppo.yaml); override keys as there.
+# rewardpipe train: PPO by default (configs/train_ppo.yaml); learner=sac trains SAC (configs/train_sac.yaml).
 defaults:
-  - train_ppo
+  - learner: ppo  # ppo | sac: which learner, and so which of the two configs (and schemas) the keys are
   - _self_

@@ -5,9 +5,13 @@ Usage::
     rewardpipe collect task=drawer-open-v3 policy_mix.expert=10
     rewardpipe collect -m seed=0,1,2          # Hydra multirun: a sweep over seeds
     rewardpipe dataset num_workers=2          # seed 003's preference set, resumable
+    rewardpipe train learner=sac env.task=drawer-open-v3   # SAC (PPO is the default learner)
+    rewardpipe train +experiment=sac_pebble seed=1       # SAC with online feedback (PEBBLE from scratch)
     rewardpipe train-reward task=drawer-open-v3 num_train_pairs=500
     rewardpipe pretrain algorithm=reptile inner_steps=5 outer_lr=0.1   # meta-learned reward, resumable
     rewardpipe plot runs_glob='runs/train/**' out=figures/window-open   # curves and a table per variant
+    rewardpipe plot-adapt runs_glob='runs/adapt/**' out=figures/adapt  # accuracy against K per init, queries saved
+    rewardpipe label queries=runs/adapt/<run>/queries_adapt.safetensors   # a person labels them in the browser
 
 Every combination of overrides is composed and checked before the first job starts, so a
 key that does not exist, a value of the wrong type or range, or an unknown task is one
@@ -57,12 +61,15 @@ def _run_collect(cfg) -> None:
 
 
 def _run_train(cfg) -> None:
-    from pipeline.rl import train_ppo
+    from pipeline.config import TrainSACConfig
+    from pipeline.rl import train_ppo, train_sac
 
-    trainer = train_ppo(cfg)
+    sac = isinstance(cfg, TrainSACConfig)
+    trainer = (train_sac if sac else train_ppo)(cfg)
     frames, total = trainer.collected_frames, cfg.collector.total_frames
     state = "trained" if frames >= total else "stopped (the same command resumes)"
-    print(f"PPO on {cfg.env.task}: {state} at {frames} of {total} frames; logs, checkpoints, config in {cfg.run_dir}")
+    print(f"{'SAC' if sac else 'PPO'} on {cfg.env.task}: {state} at {frames} of {total} frames; "
+          f"logs, checkpoints, config in {cfg.run_dir}")
 
 
 def _run_dataset(cfg) -> None:
@@ -89,7 +96,8 @@ def _run_pretrain(cfg) -> None:
     run = pretrain_reward_model(cfg)
     last = run.history[-1]
     valid = f", valid post-adaptation accuracy {run.valid_history[-1]['val/post_adaptation/accuracy']:.3f}" if run.valid_history else ""
-    print(f"meta-trained a reward ensemble with {cfg.algorithm} for {last['step']} outer steps: query accuracy "
+    state = "" if last["step"] >= cfg.outer_steps else f" (stopped before {cfg.outer_steps}: the same command resumes)"
+    print(f"meta-trained a reward ensemble with {cfg.algorithm} for {last['step']} outer steps{state}: query accuracy "
           f"{last['train/pre_adaptation/accuracy']:.3f} pre, {last['train/post_adaptation/accuracy']:.3f} post adaptation"
           f"{valid}; checkpoint, queries, log.csv and valid.csv in {cfg.out}")
 
@@ -104,6 +112,14 @@ def _run_adapt(cfg) -> None:
           f"ensemble, queries and result.json in {cfg.out}")
 
 
+def _run_label(cfg) -> None:
+    from pipeline.labelling.serve import serve_table
+
+    answers = serve_table(cfg)
+    print(f"{answers.count} of {answers.total} queries answered ({answers.skipped} skipped) in {answers.path}; "
+          f"adapt on them: rewardpipe adapt ... labels={answers.path}")
+
+
 def _run_plot(cfg) -> None:
     from pipeline.plot import compare_runs, group_runs, load_runs
 
@@ -111,6 +127,20 @@ def _run_plot(cfg) -> None:
     comparison = compare_runs(runs, cfg.group_by, cfg.metrics, cfg.windows, cfg.out, cfg.title)
     print(comparison.markdown)
     print(f"compared {len(runs)} run(s) in {len(group_runs(runs))} variant(s): figures and table.csv in {cfg.out}")
+
+
+def _run_plot_adapt(cfg) -> None:
+    from pipeline.meta.report import load_adapt_results, report_adaptation
+
+    results = load_adapt_results(cfg.runs_glob, cfg.metric)
+    files, table, saved = report_adaptation(results, cfg.out, cfg.metric, cfg.reference)
+    for row in saved:
+        needed = ("does not reach it within its Ks" if row["init_K_needed"] is None else
+                  f"reaches it at K{'<=' if row['at_most'] else '='}{row['init_K_needed']:g}")
+        print(f"{row['task']} prior {row['prior']} {row['method']}: {cfg.reference} has {row[f'{cfg.reference}_accuracy']:.3f} "
+              f"at K={row[f'{cfg.reference}_K']}, {row['init']} {needed}")
+    print(f"{len(results)} adapt run(s), {len(table)} points: {len(files) - 2} figure files, table.csv and "
+          f"queries_saved.csv in {cfg.out}")
 
 
 #: sub-command -> the job it runs on its checked config.
@@ -121,7 +151,9 @@ COMMANDS: dict[str, Callable] = {
     "train-reward": _run_train_reward,
     "pretrain": _run_pretrain,
     "adapt": _run_adapt,
+    "label": _run_label,
     "plot": _run_plot,
+    "plot-adapt": _run_plot_adapt,
 }
 
 
@@ -149,10 +181,30 @@ def _known_keys(cfg: DictConfig, prefix: str = "") -> list[str]:
     return keys
 
 
+def _config_groups() -> set[str]:
+    """The config groups (folders of ``configs/``), e.g. ``learner``, ``experiment``."""
+    from importlib.resources import files
+
+    return {entry.name for entry in files(CONFIG_MODULE).iterdir() if entry.is_dir() and not entry.name.startswith("_")}
+
+
+def _group_overrides(overrides: Sequence[str]) -> list[str]:
+    """The overrides that choose configs (``learner=sac``, ``+experiment=...``): they decide which keys exist."""
+    groups = _config_groups()
+    return [
+        override.input_line for override in OverridesParser.create().parse_overrides(list(overrides))
+        if not override.is_hydra_override() and not override.is_sweep_override()
+        and (override.is_add() or override.is_force_add() or override.key_or_group in groups)
+    ]
+
+
 def _check_keys_exist(command: str, overrides: Sequence[str], base: DictConfig) -> None:
     known = [key for key in _known_keys(base) if not key.startswith("hydra")]
+    groups = _config_groups()
     for override in OverridesParser.create().parse_overrides(list(overrides)):
         if override.is_hydra_override() or override.is_add() or override.is_force_add():
+            continue
+        if override.key_or_group in groups:
             continue
         key = override.key_or_group
         if key not in known:
@@ -174,7 +226,7 @@ def check_command_line(command: str, overrides: Sequence[str]) -> list:
     with initialize_config_module(config_module=CONFIG_MODULE, version_base="1.3"):
         plain = [o for o in overrides if o not in HYDRA_FLAGS]
         try:
-            base = compose(config_name=config_name(command))
+            base = compose(config_name=config_name(command), overrides=_group_overrides(plain))
             _check_keys_exist(command, plain, base)
             combinations = _sweep_combinations(plain, multirun=len(plain) < len(overrides))
         except ConfigError:

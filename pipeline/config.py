@@ -7,6 +7,7 @@ schema in its defaults list, so Hydra refuses unknown keys and wrong types, and
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Dict, List, Optional
 
 from hydra.core.config_store import ConfigStore
@@ -14,12 +15,25 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from pipeline.envs import MAX_EPISODE_STEPS, NUM_GOALS, OBS_DIM, check_task
 
-__all__ = ["CollectConfig", "TrainPPOConfig", "DatasetConfig", "TrainRewardConfig", "PretrainConfig", "AdaptConfig", "PlotConfig", "SCHEMAS", "to_config", "register_schemas"]
+__all__ = ["CollectConfig", "TrainPPOConfig", "TrainSACConfig", "DatasetConfig", "TrainRewardConfig", "PretrainConfig", "AdaptConfig", "PlotConfig", "PlotAdaptConfig", "LabelConfig", "SCHEMAS", "schema_of", "to_config", "register_schemas"]
 
 
 def _at_least(name: str, value, low) -> None:
     if value < low:
         raise ValueError(f"{name} must be >= {low}, got {value}")
+
+
+def _check_task_data(root: str, recipe, split: str, tasks) -> None:
+    """Every goal shard of ``tasks`` in ``split`` is complete (metadata only): a set still being built fails here, not mid-run."""
+    from pipeline.data.episodes import load_episodes
+    from pipeline.data.preference_sets import DatasetError, goal_shard_path
+
+    for task in tasks:
+        for goal in range(recipe.num_goals):
+            path = goal_shard_path(root, split, task, goal)
+            if not (path / "metadata.json").exists() or not load_episodes(path).metadata.get("complete"):
+                raise DatasetError(f"preference set {root} has no complete {split} data for {task} yet ({path} is missing "
+                                   f"or unfinished); run `rewardpipe dataset root={root}` to build it")
 
 
 @dataclass
@@ -242,6 +256,8 @@ class TrainPPOConfig:
         env, collector, optim = self.env, self.collector, self.optim
         check_task(env.task)
         check_reward_kind(self.reward.kind)
+        if self.reward.kind == "preference":
+            raise ValueError("reward.kind=preference is SAC's: rewardpipe train learner=sac reward.kind=preference ...")
         self.reward.check()
         _at_least("num_threads", self.num_threads, 1)
         _at_least("env.num_envs", env.num_envs, 1)
@@ -293,6 +309,239 @@ class TrainPPOConfig:
         _at_least("eval.video_steps", self.eval.video_steps, 1)
         _at_least("checkpoint.every_frames", self.checkpoint.every_frames, 1)
         _at_least("checkpoint.keep_last", self.checkpoint.keep_last, 1)
+
+
+@dataclass
+class SACEnvConfig:
+    """``env`` section of :class:`TrainSACConfig`."""
+
+    task: str = MISSING
+    num_envs: int = MISSING
+    num_workers: int = MISSING
+    max_episode_steps: int = MISSING
+
+
+@dataclass
+class SACCollectorConfig:
+    """``collector`` section of :class:`TrainSACConfig`."""
+
+    frames_per_batch: int = MISSING
+    total_frames: int = MISSING
+    init_random_frames: int = MISSING
+
+
+@dataclass
+class SACBufferConfig:
+    """``buffer`` section of :class:`TrainSACConfig`."""
+
+    capacity: int = MISSING
+    batch_size: int = MISSING
+
+
+@dataclass
+class SACModelConfig:
+    """``model`` section of :class:`TrainSACConfig`."""
+
+    hidden_sizes: List[int] = MISSING
+    activation: str = MISSING
+
+
+@dataclass
+class SACLossConfig:
+    """``loss`` section of :class:`TrainSACConfig`."""
+
+    gamma: float = MISSING
+    alpha_init: float = MISSING
+    target_entropy: Optional[float] = None
+
+
+@dataclass
+class SACOptimConfig:
+    """``optim`` section of :class:`TrainSACConfig`."""
+
+    lr: float = MISSING
+    tau: float = MISSING
+    utd_ratio: float = MISSING
+    max_grad_norm: Optional[float] = None
+
+
+@dataclass
+class PreferenceModelConfig:
+    """``reward.preference`` section of :class:`TrainSACConfig`: the learned reward model."""
+
+    path: Optional[str] = None
+    hidden_dim: int = MISSING
+    ensemble_size: int = MISSING
+    scale: float = MISSING
+    loc: float = MISSING
+
+
+@dataclass
+class SACRewardConfig:
+    """``reward`` section of :class:`TrainSACConfig`."""
+
+    kind: str = MISSING
+    preference: PreferenceModelConfig = field(default_factory=PreferenceModelConfig)
+
+
+@dataclass
+class FeedbackConfig:
+    """``feedback`` section of :class:`TrainSACConfig` (pipeline/rl/feedback.py)."""
+
+    budget: int = MISSING
+    queries_per_session: int = MISSING
+    every_frames: int = MISSING
+    start_frame: int = MISSING
+    method: str = MISSING
+    teacher: Optional[str] = None
+    update: str = MISSING
+    segment_length: int = MISSING
+    num_candidates: int = MISSING
+    recent_frames: int = MISSING
+    adapt_steps: int = MISSING
+    adapt_lr: float = MISSING
+    epochs: int = MISSING
+    batch_size: int = MISSING
+    lr: float = MISSING
+    unsupervised_frames: int = MISSING
+    entropy_k: int = MISSING
+
+
+@dataclass
+class TrainSACConfig:
+    """``rewardpipe train learner=sac`` (configs/learner/sac.yaml -> configs/train_sac.yaml)."""
+
+    algorithm: str = MISSING
+    seed: int = MISSING
+    name: str = MISSING
+    run_dir: str = MISSING
+    num_threads: int = MISSING
+    progress: bool = MISSING
+    env: SACEnvConfig = field(default_factory=SACEnvConfig)
+    collector: SACCollectorConfig = field(default_factory=SACCollectorConfig)
+    buffer: SACBufferConfig = field(default_factory=SACBufferConfig)
+    model: SACModelConfig = field(default_factory=SACModelConfig)
+    loss: SACLossConfig = field(default_factory=SACLossConfig)
+    optim: SACOptimConfig = field(default_factory=SACOptimConfig)
+    reward: SACRewardConfig = field(default_factory=SACRewardConfig)
+    feedback: FeedbackConfig = field(default_factory=FeedbackConfig)
+    logger: TrainLoggerConfig = field(default_factory=TrainLoggerConfig)
+    eval: TrainEvalConfig = field(default_factory=TrainEvalConfig)
+    checkpoint: TrainCheckpointConfig = field(default_factory=TrainCheckpointConfig)
+
+    @property
+    def optim_steps_per_batch(self) -> int:
+        """Updates after each collected batch: ``utd_ratio`` per frame."""
+        return round(self.optim.utd_ratio * self.collector.frames_per_batch)
+
+    def __post_init__(self):
+        from pipeline.envs import ACTION_DIM
+        from pipeline.meta.queries import QUERY_METHODS
+        from pipeline.rl.feedback import UPDATE_RULES
+        from pipeline.rl.models import ACTIVATIONS
+
+        env, collector, fb, pref = self.env, self.collector, self.feedback, self.reward.preference
+        if self.algorithm != "sac":
+            raise ValueError(f"algorithm must be sac in this schema, got {self.algorithm!r}")
+        check_task(env.task)
+        for name, value in (("num_threads", self.num_threads), ("env.num_envs", env.num_envs),
+                            ("env.num_workers", env.num_workers), ("env.max_episode_steps", env.max_episode_steps),
+                            ("buffer.batch_size", self.buffer.batch_size), ("eval.num_episodes", self.eval.num_episodes),
+                            ("checkpoint.every_frames", self.checkpoint.every_frames),
+                            ("checkpoint.keep_last", self.checkpoint.keep_last)):
+            _at_least(name, value, 1)
+        if env.num_envs % env.num_workers or self.eval.num_episodes % env.num_workers:
+            raise ValueError(f"env.num_workers={env.num_workers} must divide env.num_envs={env.num_envs} "
+                             f"and eval.num_episodes={self.eval.num_episodes}")
+        frames = collector.frames_per_batch
+        if frames < 1 or frames % env.num_envs:
+            raise ValueError(f"collector.frames_per_batch={frames} must be a positive multiple of env.num_envs={env.num_envs}")
+        if collector.total_frames < frames:
+            raise ValueError(f"collector.total_frames={collector.total_frames} must be >= collector.frames_per_batch={frames}")
+        _at_least("collector.init_random_frames", collector.init_random_frames, 0)
+        if self.buffer.capacity < frames:
+            raise ValueError(f"buffer.capacity={self.buffer.capacity} must hold one batch of collector.frames_per_batch={frames}")
+        if not self.model.hidden_sizes or min(self.model.hidden_sizes) < 1:
+            raise ValueError(f"model.hidden_sizes must be non-empty positive widths, got {list(self.model.hidden_sizes)}")
+        for name, value, choices in (
+            ("model.activation", self.model.activation, tuple(ACTIVATIONS)),
+            ("reward.kind", self.reward.kind, ("env", "preference")),
+            ("feedback.method", fb.method, QUERY_METHODS),
+            ("feedback.update", fb.update, UPDATE_RULES),
+            ("logger.backend", self.logger.backend, ("csv", "tensorboard")),
+            ("logger.video_format", self.logger.video_format, ("pt", "mp4")),
+        ):
+            if value not in choices:
+                raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+        if not 0.0 <= self.loss.gamma <= 1.0:
+            raise ValueError(f"loss.gamma must be in [0, 1], got {self.loss.gamma}")
+        if not 0.0 < self.optim.tau <= 1.0:
+            raise ValueError(f"optim.tau must be in (0, 1], got {self.optim.tau}")
+        for name, value in (("loss.alpha_init", self.loss.alpha_init), ("optim.lr", self.optim.lr),
+                            ("optim.utd_ratio", self.optim.utd_ratio)):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
+        if self.optim_steps_per_batch < 1:
+            raise ValueError(f"optim.utd_ratio={self.optim.utd_ratio} gives no update per batch of {frames} frames")
+        if self.optim.max_grad_norm is not None and not self.optim.max_grad_norm > 0:
+            raise ValueError(f"optim.max_grad_norm must be null or > 0, got {self.optim.max_grad_norm}")
+        _at_least("eval.every_frames", self.eval.every_frames, 0)
+        if self.eval.video:
+            raise ValueError("eval.video is not supported by SAC runs yet; set eval.video=false")
+        # ---- the learned reward and its feedback: checked here, before any env or network is built
+        if self.reward.kind == "preference":
+            if pref.path:
+                from pipeline.rewards.model import RewardEnsemble
+
+                arch = RewardEnsemble.from_checkpoint(pref.path).architecture
+                if (arch.obs_dim, arch.action_dim) != (OBS_DIM, ACTION_DIM):
+                    raise ValueError(
+                        f"reward model {pref.path} takes observation {arch.obs_dim} + action {arch.action_dim} = "
+                        f"{arch.input_dim} inputs, {env.task} gives observation {OBS_DIM} + action {ACTION_DIM} = "
+                        f"{OBS_DIM + ACTION_DIM}"
+                    )
+            else:
+                _at_least("reward.preference.hidden_dim", pref.hidden_dim, 1)
+                _at_least("reward.preference.ensemble_size", pref.ensemble_size, 1)
+                if not fb.budget:
+                    raise ValueError("reward.kind=preference needs reward.preference.path (a saved reward ensemble) "
+                                     "or feedback.budget > 0 to learn one")
+        _at_least("feedback.budget", fb.budget, 0)
+        _at_least("feedback.unsupervised_frames", fb.unsupervised_frames, 0)
+        _at_least("feedback.entropy_k", fb.entropy_k, 1)
+        if fb.budget and fb.unsupervised_frames and fb.start_frame < collector.init_random_frames + fb.unsupervised_frames:
+            raise ValueError(f"feedback.start_frame={fb.start_frame} falls in the unsupervised phase; the first session "
+                             f"comes after collector.init_random_frames + feedback.unsupervised_frames = "
+                             f"{collector.init_random_frames + fb.unsupervised_frames}")
+        if fb.budget:
+            from pipeline.preferences import TEACHER_PRESETS
+
+            if self.reward.kind != "preference":
+                raise ValueError(f"feedback.budget={fb.budget} needs reward.kind=preference (a reward model to update), "
+                                 f"got {self.reward.kind!r}")
+            _at_least("feedback.queries_per_session", fb.queries_per_session, 1)
+            if fb.budget < fb.queries_per_session:
+                raise ValueError(f"feedback.budget={fb.budget} is below one session of "
+                                 f"feedback.queries_per_session={fb.queries_per_session}")
+            if fb.teacher not in TEACHER_PRESETS:
+                raise ValueError(f"feedback.teacher must name a simulated teacher ({', '.join(TEACHER_PRESETS)}), "
+                                 f"got {fb.teacher!r}")
+            if fb.update == "adapt" and not pref.path:
+                raise ValueError("feedback.update=adapt adapts a meta-init: set reward.preference.path to a "
+                                 "reward_ensemble.safetensors from rewardpipe pretrain (or use feedback.update=train)")
+            for name in ("every_frames", "segment_length", "num_candidates", "adapt_steps", "epochs", "batch_size"):
+                _at_least(f"feedback.{name}", getattr(fb, name), 1)
+            _at_least("feedback.start_frame", fb.start_frame, 0)
+            if fb.segment_length > env.max_episode_steps:
+                raise ValueError(f"feedback.segment_length={fb.segment_length} exceeds env.max_episode_steps={env.max_episode_steps}")
+            if fb.num_candidates < fb.queries_per_session:
+                raise ValueError(f"feedback.num_candidates={fb.num_candidates} must be >= "
+                                 f"feedback.queries_per_session={fb.queries_per_session}")
+            if fb.recent_frames < fb.segment_length:
+                raise ValueError(f"feedback.recent_frames={fb.recent_frames} must be >= feedback.segment_length={fb.segment_length}")
+            for name in ("adapt_lr", "lr"):
+                if not getattr(fb, name) > 0:
+                    raise ValueError(f"feedback.{name} must be > 0, got {getattr(fb, name)}")
 
 
 @dataclass
@@ -410,6 +659,7 @@ class PretrainConfig:
     seed: int = MISSING
     out: str = MISSING
     progress: bool = MISSING
+    num_threads: int = MISSING
 
     def __post_init__(self):
         from pipeline.data.preference_sets import DatasetError, read_recipe
@@ -425,7 +675,7 @@ class PretrainConfig:
         make_teacher(self.teacher)  # a preset name
         for name in ("segment_length", "pairs_per_task", "support_pairs", "query_pairs", "ensemble_size", "hidden_dim",
                      "tasks_per_step", "outer_steps", "valid_adapt_pairs", "valid_heldout_pairs", "valid_adapt_steps",
-                     "checkpoint_every"):
+                     "checkpoint_every", "num_threads"):
             _at_least(name, getattr(self, name), 1)
         _at_least("valid_every", self.valid_every, 0)
         if self.support_pairs + self.query_pairs > self.pairs_per_task:
@@ -441,6 +691,9 @@ class PretrainConfig:
                              f"of {self.dataset_root}")
         if self.valid_every and not recipe.valid_tasks:
             raise DatasetError(f"preference set {self.dataset_root} has no valid tasks; set valid_every=0 to skip validation")
+        _check_task_data(self.dataset_root, recipe, "train", recipe.train_tasks)
+        if self.valid_every:
+            _check_task_data(self.dataset_root, recipe, "valid", recipe.valid_tasks)
         if self.segment_length > recipe.max_episode_steps:
             raise ValueError(
                 f"segment_length={self.segment_length} is longer than the episodes of {self.dataset_root} "
@@ -473,6 +726,7 @@ class AdaptConfig:
     lr: float = MISSING
     seed: int = MISSING
     out: str = MISSING
+    labels: Optional[str] = None
 
     def __post_init__(self):
         from pipeline.data.preference_sets import DatasetError, read_recipe
@@ -482,6 +736,12 @@ class AdaptConfig:
 
         check_task(self.task)
         make_teacher(self.teacher)  # a preset name
+        if self.labels is not None:
+            from pipeline.labelling.answers import read_answers
+
+            if not Path(self.labels).is_file():
+                raise ValueError(f"labels={self.labels} is not a file; give the answers.jsonl of `rewardpipe label`")
+            read_answers(self.labels)  # a damaged line is reported now, not after the pool is drawn
         if self.method not in QUERY_METHODS:
             raise ValueError(f"method must be one of {', '.join(QUERY_METHODS)}, got {self.method!r}")
         if self.prior not in ("none", "mixed", "reweighted"):
@@ -507,6 +767,8 @@ class AdaptConfig:
                 f"segment_length={self.segment_length} is longer than the episodes of {self.dataset_root} "
                 f"({recipe.max_episode_steps} steps)"
             )
+        for split in ("valid", "valid_prior") if self.prior != "none" else ("valid",):
+            _check_task_data(self.dataset_root, recipe, split, [self.task])
         if self.init != "scratch":
             saved = RewardEnsemble.from_checkpoint(self.init).architecture
             asked = RewardArchitecture(hidden_dim=self.hidden_dim, num_members=self.ensemble_size)
@@ -537,9 +799,72 @@ class PlotConfig:
         load_runs(self.runs, self.runs_glob, group_by=self.group_by, metrics=self.metrics)  # every run error before work
 
 
+@dataclass
+class PlotAdaptConfig:
+    """``rewardpipe plot-adapt`` (configs/plot_adapt.yaml): accuracy against K per init and prior of ``rewardpipe adapt`` runs."""
+
+    runs_glob: str = MISSING
+    metric: str = MISSING
+    reference: str = MISSING
+    out: str = MISSING
+
+    def __post_init__(self):
+        from pipeline.meta.report import load_adapt_results
+
+        inits = sorted({result["init_label"] for result in load_adapt_results(self.runs_glob, self.metric)})  # errors before work
+        if self.reference not in inits:
+            raise ValueError(f"reference init {self.reference!r} has no run under {self.runs_glob!r}; its inits: {', '.join(inits)}")
+
+
+@dataclass
+class LabelConfig:
+    """``rewardpipe label`` (configs/label.yaml): a person labels a query table's pairs in the browser."""
+
+    queries: Optional[str] = None
+    dataset_root: str = MISSING
+    split: str = MISSING
+    answers: Optional[str] = None
+    session: Optional[str] = None
+    host: str = MISSING
+    port: int = MISSING
+    width: int = MISSING
+    height: int = MISSING
+    camera: str = MISSING
+    frame_stride: int = MISSING
+    fps: float = MISSING
+    render_ahead: int = MISSING
+    tolerance: float = MISSING
+    exit_when_done: bool = MISSING
+
+    def __post_init__(self):
+        from pipeline.data.preference_sets import SPLITS, DatasetError, read_recipe
+        from pipeline.labelling.clips import RenderSettings
+        from pipeline.preferences import QueryTable
+
+        if self.queries is None:
+            raise ValueError("queries must name a query table to label, e.g. queries=<adapt run>/queries_adapt.safetensors")
+        if self.split not in SPLITS:
+            raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {self.split!r}")
+        if not 0 <= self.port <= 65535:
+            raise ValueError(f"port must be in [0, 65535] (0: any free port), got {self.port}")
+        RenderSettings(self.width, self.height, self.camera, self.frame_stride)
+        _at_least("render_ahead", self.render_ahead, 1)
+        for name in ("fps", "tolerance"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        table = QueryTable.load(self.queries)
+        if len(table.tasks) != 1:
+            raise ValueError(f"{self.queries} holds queries of {', '.join(table.tasks)}; label one task's table at a time")
+        tasks = read_recipe(self.dataset_root).tasks(self.split)
+        if table.tasks[0] not in tasks:
+            raise DatasetError(f"preference set {self.dataset_root} has no {self.split} task {table.tasks[0]!r} "
+                               f"(the task of {self.queries}); its {self.split} tasks: {', '.join(tasks) or 'none'}")
+
+
 SCHEMAS = {
-    "collect": CollectConfig, "train": TrainPPOConfig, "dataset": DatasetConfig, "train_reward": TrainRewardConfig,
-    "plot": PlotConfig, "pretrain": PretrainConfig, "adapt": AdaptConfig,
+    "collect": CollectConfig, "train": TrainPPOConfig, "train_sac": TrainSACConfig, "dataset": DatasetConfig, "train_reward": TrainRewardConfig,
+    "plot": PlotConfig, "pretrain": PretrainConfig, "adapt": AdaptConfig, "label": LabelConfig,
+    "plot_adapt": PlotAdaptConfig,
 }
 
 
@@ -555,4 +880,11 @@ def to_config(command: str, cfg: DictConfig):
     cfg = cfg.copy()
     OmegaConf.set_struct(cfg, False)
     cfg.pop("hydra", None)
-    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(SCHEMAS[command]), cfg))
+    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(schema_of(command, cfg)), cfg))
+
+
+def schema_of(command: str, cfg: DictConfig) -> type:
+    """The schema of a composed config: ``train`` holds PPO's, or SAC's when it says ``algorithm: sac``."""
+    if command == "train" and cfg.get("algorithm") == "sac":
+        return TrainSACConfig
+    return SCHEMAS[command]

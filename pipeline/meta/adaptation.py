@@ -9,7 +9,8 @@ the adaptation episodes, the ``num_queries`` of them chosen by
 for a fixed number of epochs) and the held-out scores before and after. Files in ``out``::
 
     reward_ensemble.safetensors   the adapted ensemble (RewardEnsemble.save)
-    queries_adapt.safetensors     the K chosen queries with the teacher's labels (QueryTable)
+    queries_adapt.safetensors     the K chosen queries with the teacher's labels (QueryTable); with
+                                  ``labels`` (a person's answers.jsonl) the answered ones, labelled by "person"
     queries_prior.safetensors     the prior-policy pairs (prior: mixed or reweighted only)
     queries_heldout.safetensors   oracle-labelled pairs of the held-out episodes (QueryTable)
     result.json                   task, method, K, prior, pair counts, seed, held-out metrics before/after
@@ -49,6 +50,7 @@ from tensordict import TensorDictBase
 from pipeline.config import AdaptConfig
 from pipeline.data.preference_sets import load_task_episodes
 from pipeline.io import write_json_atomic
+from pipeline.labelling.answers import apply_answers, read_answers
 from pipeline.meta.algorithms import adapt
 from pipeline.meta.queries import select_queries
 from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, make_teacher
@@ -123,6 +125,13 @@ def adapt_reward_model(cfg: AdaptConfig) -> AdaptRun:
     chosen = select_queries(model, candidates, cfg.num_queries, cfg.method, choice)
     queries = dataclasses.replace(pool, rows=pool.rows[chosen])
     adapt_pairs = candidates[chosen]
+    if cfg.labels is not None:  # a person's answers to these queries (rewardpipe label) instead of the teacher's labels
+        queries, keep = apply_answers(queries, read_answers(cfg.labels))
+        if not keep.any():
+            raise ValueError(f"{cfg.labels} answers none of the {len(queries)} chosen queries (or skips them all); label "
+                             f"the queries_adapt.safetensors of a run with this seed, init, method and num_queries")
+        adapt_pairs["label"] = queries.rows["label"]
+        queries, adapt_pairs = dataclasses.replace(queries, rows=queries.rows[keep]), adapt_pairs[keep]
 
     # --- held-out pairs, drawn before the prior ones: every method, K and prior mode is scored on the same pairs ---
     heldout = label_pairs(episodes, heldout_index, cfg.num_heldout_pairs, k, oracle, cfg.task, data)
@@ -140,7 +149,7 @@ def adapt_reward_model(cfg: AdaptConfig) -> AdaptRun:
     result = {
         "task": cfg.task, "init": cfg.init, "method": cfg.method, "num_queries": cfg.num_queries, "prior": cfg.prior,
         "num_prior_pairs": 0 if prior_queries is None else len(prior_queries), "num_adapt_pairs": len(adapt_pairs),
-        "steps": cfg.steps, "lr": cfg.lr, "seed": cfg.seed,
+        "steps": cfg.steps, "lr": cfg.lr, "seed": cfg.seed, "labels": cfg.labels,
         **{f"pre_adaptation/{name}": value for name, value in _metrics(model, heldout_pairs).items()},
         **{f"post_adaptation/{name}": value for name, value in _metrics(adapted, heldout_pairs).items()},
     }

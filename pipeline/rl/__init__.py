@@ -1,14 +1,20 @@
-"""Learners assembled from TorchRL parts: PPO on TorchRL's Trainer, its models, hooks and reward transforms."""
+"""Learners assembled from TorchRL parts: PPO and SAC on TorchRL's Trainer, their models, hooks and reward transforms."""
 from pipeline.rl.hooks import EpisodeStats, Evaluation, ObservationStatsHook, OptimizationStats, ReplayBufferHook, resume
 from pipeline.rl.models import RunningNorm, make_actor, make_critic
 from pipeline.rl.ppo import estimate_advantages, make_ppo_env, make_ppo_trainer, train_ppo
 from pipeline.rl.rewards import ReturnScaling, make_reward_transform
+from pipeline.rl.sac import make_sac_trainer, train_sac
+from pipeline.rl.feedback import EpisodeIndex, FeedbackHook
 
 __all__ = [
     "make_ppo_env",
     "estimate_advantages",
     "make_ppo_trainer",
     "train_ppo",
+    "make_sac_trainer",
+    "train_sac",
+    "FeedbackHook",
+    "EpisodeIndex",
     "RunningNorm",
     "make_actor",
     "make_critic",

@@ -45,8 +45,25 @@ def _subgoal_reward(cfg: Any, *, task: str, seed: int) -> Transform:
     )
 
 
+def _preference_reward(cfg: Any, *, task: str, seed: int) -> Transform:
+    """``kind: preference``: PreferenceReward over a saved reward ensemble, or a fresh one (seed 003; SAC's section)."""
+    from pipeline.rewards.model import RewardEnsemble
+    from transforms import PreferenceReward
+
+    pref = getattr(cfg, "preference", None)
+    if pref is None:
+        raise ValueError("reward kind 'preference' needs a reward.preference section (rewardpipe train learner=sac)")
+    if pref.path:
+        model = RewardEnsemble.from_checkpoint(pref.path)
+    else:
+        model = RewardEnsemble(hidden_dim=pref.hidden_dim, num_members=pref.ensemble_size, seed=seed)
+    return PreferenceReward(model, scale=pref.scale, loc=pref.loc)
+
+
 #: reward kind -> builder ``(reward_cfg, *, task, seed) -> Transform | None``.
-_BUILDERS: dict[str, Callable[..., Transform | None]] = {"env": _env_reward, "subgoal": _subgoal_reward}
+_BUILDERS: dict[str, Callable[..., Transform | None]] = {
+    "env": _env_reward, "subgoal": _subgoal_reward, "preference": _preference_reward,
+}
 REWARD_KINDS = tuple(_BUILDERS)
 
 
@@ -59,7 +76,7 @@ def check_reward_kind(kind: str) -> str:
         >>> check_reward_kind("learned")
         Traceback (most recent call last):
         ...
-        ValueError: unknown reward kind 'learned'; known kinds: env, subgoal
+        ValueError: unknown reward kind 'learned'; known kinds: env, subgoal, preference
     """
     if kind not in _BUILDERS:
         raise ValueError(f"unknown reward kind {kind!r}; known kinds: {', '.join(REWARD_KINDS)}")

@@ -1,0 +1,217 @@
+"""SAC speed: PreferenceReward's share of collection time, and SAC updates/s against a plain PyTorch loop.
+
+Two measurements, each side by side, alternating over ``--repeats`` rounds, best kept:
+
+1. Collection: TorchRL's Collector stepping SAC's actor on ``make_sac_env`` (the batched
+   task), with the env's reward and with PreferenceReward over a default reward ensemble
+   (3 members, 43-256-256-1), one batch of each in turn. The share is the extra time per
+   frame over the PreferenceReward collector's time per frame; the model's own forward
+   time, clocked inside that collector, is shown too. Target: <= 5 %.
+2. Updates: rewardpipe's SAC Trainer (SACLoss, SoftUpdate after every step, replay-buffer
+   sampling, DefaultOptimizationStepper), timed from the first to the last update of
+   each batch, against a CleanRL-style ``sac_continuous_action`` update written here
+   (two Q nets, target nets, tanh-Gaussian actor, learned temperature, one sampled
+   minibatch per step from a tensor buffer), both at batch 512 with the config's networks.
+
+    python benchmarks/sac_speed.py --task drawer-open-v3 --num-envs 4
+
+The last line is one JSON object with the figures.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+
+import torch
+from torch import nn
+from torchrl.collectors import Collector
+
+from pipeline.cli import check_command_line
+from pipeline.rewards import RewardEnsemble
+from pipeline.rl.sac import make_sac_actor, make_sac_env, make_sac_trainer
+
+
+def sac_config(task: str, num_envs: int, run_dir: str, *overrides: str):
+    (cfg,) = check_command_line("train", [
+        "learner=sac", f"env.task={task}", f"env.num_envs={num_envs}", f"run_dir={run_dir}", "eval.every_frames=0",
+        "progress=false", "checkpoint.every_frames=1000000", *overrides,
+    ])
+    return cfg
+
+
+class Clocked(nn.Module):
+    """A reward model that adds its forward time to ``seconds``."""
+
+    def __init__(self, model: nn.Module):
+        super().__init__()
+        self.model, self.seconds = model, 0.0
+        self.architecture = model.architecture
+
+    def forward(self, obs, action):
+        start = time.perf_counter()
+        out = self.model(obs, action)
+        self.seconds += time.perf_counter() - start
+        return out
+
+
+def collectors_side_by_side(env_cfg, pref_cfg, frames: int) -> tuple[float, float, float]:
+    """Frames/s with the env's reward and with PreferenceReward, batch by batch in turn, and the model's time share.
+
+    Alternating single batches of the two collectors (same actor, same envs) spreads any
+    load from elsewhere over both, which two separate runs on a shared machine do not.
+    """
+    collectors, elapsed, clock = [], [0.0, 0.0], None
+    for cfg in (env_cfg, pref_cfg):
+        torch.manual_seed(0)
+        env = make_sac_env(cfg, cfg.env.num_envs, cfg.seed)
+        if cfg.reward.kind == "preference":
+            clock = Clocked(env.transform[-1].reward_model)
+            env.transform[-1].reward_model = clock
+        actor = make_sac_actor(39, env.action_spec_unbatched, cfg.model.hidden_sizes, cfg.model.activation)
+        collector = Collector(env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=-1)
+        batches = iter(collector)
+        next(batches)  # warm-up: first reset, lazy allocations
+        collectors.append((collector, batches))
+    clock.seconds = 0.0
+    collected = 0
+    while collected < frames:
+        for which, (_, batches) in enumerate(collectors):
+            start = time.perf_counter()
+            numel = next(batches).numel()
+            elapsed[which] += time.perf_counter() - start
+        collected += numel
+    for collector, _ in collectors:
+        collector.shutdown()
+    return collected / elapsed[0], collected / elapsed[1], clock.seconds / elapsed[1]
+
+
+def rewardpipe_updates(cfg, batches: int) -> float:
+    """Updates/s of rewardpipe's SAC Trainer: the time from each batch's first update to its last."""
+    trainer = make_sac_trainer(cfg)
+    spans, start = [], []
+    trainer.register_op("pre_optim_steps", lambda: start.append(time.perf_counter()))
+    trainer.register_op("post_steps", lambda: spans.append(time.perf_counter() - start[-1]) if start else None)
+    trainer.train()
+    measured = spans[-batches:]
+    return batches * cfg.optim_steps_per_batch / sum(measured)
+
+
+# ---------------------------------------------------------------- the plain loop (CleanRL's sac_continuous_action update)
+def mlp(sizes: list[int]) -> nn.Sequential:
+    layers = []
+    for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+        layers += [nn.Linear(fan_in, fan_out), nn.ReLU()]
+    return nn.Sequential(*layers[:-1])
+
+
+def plain_updates(cfg, steps: int, buffer_size: int) -> float:
+    """Updates/s of a single-file SAC update on random transitions (the same sizes and batch)."""
+    torch.manual_seed(0)
+    hidden, batch_size, gamma, tau = list(cfg.model.hidden_sizes), cfg.buffer.batch_size, cfg.loss.gamma, cfg.optim.tau
+    obs, act = torch.randn(buffer_size, 39), torch.rand(buffer_size, 4) * 2 - 1
+    rew, next_obs = torch.randn(buffer_size, 1), torch.randn(buffer_size, 39)
+    actor = mlp([39, *hidden, 8])
+    q1, q2 = mlp([43, *hidden, 1]), mlp([43, *hidden, 1])
+    q1_target, q2_target = mlp([43, *hidden, 1]), mlp([43, *hidden, 1])
+    q1_target.load_state_dict(q1.state_dict())
+    q2_target.load_state_dict(q2.state_dict())
+    log_alpha = torch.zeros(1, requires_grad=True)
+    q_optim = torch.optim.Adam([*q1.parameters(), *q2.parameters()], lr=cfg.optim.lr)
+    actor_optim = torch.optim.Adam(actor.parameters(), lr=cfg.optim.lr)
+    alpha_optim = torch.optim.Adam([log_alpha], lr=cfg.optim.lr)
+
+    def sample_action(o):
+        loc, scale = actor(o).chunk(2, -1)
+        dist = torch.distributions.Normal(loc, nn.functional.softplus(scale) + 1e-4)
+        u = dist.rsample()
+        a = torch.tanh(u)
+        return a, (dist.log_prob(u) - torch.log(1 - a.pow(2) + 1e-6)).sum(-1, keepdim=True)
+
+    def step():
+        index = torch.randint(buffer_size, (batch_size,))
+        o, a, r, o2 = obs[index], act[index], rew[index], next_obs[index]
+        alpha = log_alpha.exp().detach()
+        with torch.no_grad():
+            a2, logp2 = sample_action(o2)
+            oa2 = torch.cat([o2, a2], -1)
+            target = r + gamma * (torch.min(q1_target(oa2), q2_target(oa2)) - alpha * logp2)
+        oa = torch.cat([o, a], -1)
+        q_loss = (q1(oa) - target).pow(2).mean() + (q2(oa) - target).pow(2).mean()
+        q_optim.zero_grad()
+        q_loss.backward()
+        q_optim.step()
+        pi, logp = sample_action(o)
+        opi = torch.cat([o, pi], -1)
+        actor_loss = (alpha * logp - torch.min(q1(opi), q2(opi))).mean()
+        actor_optim.zero_grad()
+        actor_loss.backward()
+        actor_optim.step()
+        alpha_loss = (-log_alpha.exp() * (logp.detach() - 4)).mean()
+        alpha_optim.zero_grad()
+        alpha_loss.backward()
+        alpha_optim.step()
+        with torch.no_grad():
+            for net, target_net in ((q1, q1_target), (q2, q2_target)):
+                for p, tp in zip(net.parameters(), target_net.parameters()):
+                    tp.lerp_(p, tau)
+
+    for _ in range(10):  # warm-up
+        step()
+    start = time.perf_counter()
+    for _ in range(steps):
+        step()
+    return steps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="drawer-open-v3")
+    parser.add_argument("--num-envs", type=int, default=4, help="configs/train_sac.yaml: 4")
+    parser.add_argument("--frames", type=int, default=2000, help="frames collected per collection measurement")
+    parser.add_argument("--batches", type=int, default=2, help="measured batches of 200 updates (after one warm-up)")
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads, the same for all")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    best = {"env_fps": 0.0, "preference_fps": 0.0, "model_share": 1.0, "rewardpipe_ups": 0.0, "plain_ups": 0.0}
+    with tempfile.TemporaryDirectory() as tmp:
+        model_path = RewardEnsemble().save(f"{tmp}/reward_ensemble.safetensors")  # the report's 3 x 43-256-256-1
+        for repeat in range(args.repeats):
+            env_cfg = sac_config(args.task, args.num_envs, f"{tmp}/env{repeat}")
+            pref_cfg = sac_config(args.task, args.num_envs, f"{tmp}/pref{repeat}", "reward.kind=preference",
+                                  f"reward.preference.path={model_path}")
+            env_fps, pref_fps, model_share = collectors_side_by_side(env_cfg, pref_cfg, args.frames)
+            if env_fps + pref_fps > best["env_fps"] + best["preference_fps"]:  # the least disturbed round
+                best["env_fps"], best["preference_fps"], best["model_share"] = env_fps, pref_fps, model_share
+            frames = 200 * (args.batches + 1)
+            update_cfg = sac_config(args.task, args.num_envs, f"{tmp}/upd{repeat}", f"collector.total_frames={frames}",
+                                    "collector.init_random_frames=200")
+            best["rewardpipe_ups"] = max(best["rewardpipe_ups"], rewardpipe_updates(update_cfg, args.batches))
+            best["plain_ups"] = max(best["plain_ups"], plain_updates(update_cfg, 200 * args.batches, frames))
+
+    share = 1.0 - best["preference_fps"] / best["env_fps"] if best["env_fps"] else float("nan")
+    ratio = best["rewardpipe_ups"] / best["plain_ups"]
+    print(f"task {args.task}, {args.num_envs} envs, best of {args.repeats}, {args.threads} torch thread(s); "
+          f"SAC actor and critics {list(env_cfg.model.hidden_sizes)}, batch {env_cfg.buffer.batch_size}")
+    print(f"{'collection (Collector + SAC actor)':52s} {'frames/s':>9s} {'share':>9s}")
+    print(f"{'env reward':52s} {best['env_fps']:9.0f} {'':>9s}")
+    print(f"{'PreferenceReward (3 x 43-256-256-1), side by side':52s} {best['preference_fps']:9.0f} {share:8.1%}")
+    print(f"{'  its reward model forward, clocked inside the run':52s} {'':>9s} {best['model_share']:8.1%}")
+    print(f"{'SAC updates (batch 512)':52s} {'updates/s':>9s} {'vs plain':>9s}")
+    print(f"{'rewardpipe (SACLoss, SoftUpdate, buffer, Trainer)':52s} {best['rewardpipe_ups']:9.1f} {ratio:8.2f}x")
+    print(f"{'plain single-file PyTorch update (CleanRL-style)':52s} {best['plain_ups']:9.1f} {1.0:8.2f}x")
+    print(json.dumps({
+        "task": args.task, "num_envs": args.num_envs, "threads": args.threads,
+        "env_fps": round(best["env_fps"]), "preference_fps": round(best["preference_fps"]),
+        "preference_share": round(share, 4), "model_forward_share": round(best["model_share"], 4),
+        "target_share_le_5pct": share <= 0.05,
+        "rewardpipe_updates_per_s": round(best["rewardpipe_ups"], 1), "plain_updates_per_s": round(best["plain_ups"], 1),
+        "updates_ratio": round(ratio, 3),
+    }))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,96 @@
+# rewardpipe train learner=sac: SAC on one Meta-World task, PEBBLE/HS22 defaults on TorchRL parts (pipeline/rl/sac.py).
+# Override any key on the command line: rewardpipe train learner=sac env.task=drawer-open-v3 collector.total_frames=100000
+# Running the same command again resumes the run in run_dir from its last checkpoint.
+defaults:
+  - train_sac_schema   # types and ranges (pipeline/config.py)
+  - _self_
+
+algorithm: sac            # names this schema (pipeline.config.schema_of); not to be overridden
+seed: 1                   # seeds networks, envs (goals), random frames, minibatches and feedback; same seed, same first losses
+name: sac-${reward.kind}  # the variant's name in run_dir (experiment configs set their own)
+run_dir: runs/train/${env.task}/${name}-seed${seed}   # logs, checkpoints (with the replay buffer), config.yaml
+num_threads: 1            # torch CPU threads
+progress: true            # progress bar
+
+env:
+  task: drawer-open-v3    # Meta-World v3 task name (pipeline.envs.TASKS)
+  num_envs: 4             # envs stepped as one batch (PEBBLE: 1)
+  num_workers: 1          # processes the envs are spread over (must divide num_envs and eval.num_episodes)
+  max_episode_steps: 500  # Meta-World truncates at 500; episodes never terminate (the TD target always bootstraps)
+
+collector:
+  frames_per_batch: 200   # frames per batch, all envs together (50 steps of each of 4 envs); updates follow each batch
+  total_frames: 50000     # a CPU-sized run; PEBBLE trains Meta-World tasks for 1M frames
+  init_random_frames: 5000  # uniformly random actions first, no updates until then (PEBBLE: num_seed_steps 5000)
+
+buffer:
+  capacity: 100000        # transitions kept (PEBBLE: 1M); memory-mapped, saved with every checkpoint (~37 MB at 100k)
+  batch_size: 512         # transitions per update (PEBBLE / HS22: 512)
+
+model:
+  hidden_sizes: [256, 256]  # actor and each critic (PEBBLE: 3x256, HS22: 2x1024; 2x256 is CPU-sized)
+  activation: relu        # relu | tanh
+
+loss:
+  gamma: 0.99             # discount
+  alpha_init: 0.1         # initial entropy temperature (PEBBLE: init_temperature 0.1)
+  target_entropy: null    # entropy target of the temperature; null: -action_dim (-4)
+
+optim:
+  lr: 3.0e-4              # Adam learning rate of actor, critics and temperature (one Adam over all)
+  tau: 0.005              # Polyak rate of the target critics, after every update
+  utd_ratio: 1.0          # updates per collected frame (PEBBLE: 1); updates per batch = utd_ratio * frames_per_batch
+  max_grad_norm: null     # clip of the global gradient norm (null: none, as PEBBLE)
+
+reward:
+  kind: env               # env: the task's reward (SAC on the ground truth) | preference: PreferenceReward of a reward model
+  preference:             # the learned reward (transforms/preference_reward.py), used when kind: preference
+    path: null            # a reward_ensemble.safetensors (rewardpipe pretrain / train-reward / adapt); null: a fresh ensemble
+    hidden_dim: 256       # width of a fresh ensemble (a loaded one keeps its own)
+    ensemble_size: 3      # members of a fresh ensemble (PEBBLE: 3)
+    scale: 1.0            # reward = scale * mean_m r_m(s, a) + loc (fixed, so buffer and env agree)
+    loc: 0.0              # added after scaling
+
+feedback:                 # online preference feedback (pipeline/rl/feedback.py), on when budget > 0
+  budget: 0               # total queries over the run; 0: no feedback (the reward model stays as loaded)
+  queries_per_session: 10 # queries labelled per session (the budget must hold at least one)
+  every_frames: 5000      # frames between sessions
+  start_frame: ${collector.init_random_frames}  # frames before the first session (segments come from the random frames)
+  method: disagreement    # uniform | disagreement (std over members of P) | entropy (of the members' mean P)
+  teacher: oracle         # the simulated teacher (B-Pref presets: oracle, noisy, mistake, skip, myopic, equal)
+  update: train           # train: Adam epochs on all labels so far (PEBBLE) | adapt: SGD steps from the meta-init in reward.preference.path (few-shot)
+  segment_length: 25      # steps per segment (the report: 25)
+  num_candidates: 200     # random segment pairs the queries are chosen from, per session
+  recent_frames: 20000    # segments are drawn from the newest transitions of the buffer
+  adapt_steps: 75         # adapt: full-batch SGD steps (rewardpipe adapt's default)
+  adapt_lr: 0.01          # adapt: SGD step size (pretrain's inner_lr)
+  epochs: 50              # train: passes over all labels per session
+  batch_size: 128         # train: pairs per Adam step (PEBBLE: 128)
+  lr: 3.0e-4              # train: Adam step size (PEBBLE: 3e-4)
+  unsupervised_frames: 0  # PEBBLE's unsupervised phase after the random frames: learn from a state-entropy bonus
+                          # for this many frames (0: none); then start_frame must be >= init_random_frames + this
+  entropy_k: 5            # the bonus is the distance to the k-th nearest stored observation (PEBBLE: 5)
+
+logger:
+  backend: csv            # csv (run_dir/logs/scalars/<metric>.csv: frames,value) | tensorboard
+  video_format: pt        # unused by SAC (no videos yet); kept for the shared logger section
+
+eval:
+  every_frames: 5000      # frames between evaluations with the deterministic policy; 0: none
+  num_episodes: 4         # evaluation episodes (one batch of envs), success = max of success over each episode
+  video: false            # not supported by SAC runs yet
+  video_steps: 100        # unused by SAC
+
+checkpoint:
+  every_frames: 10000     # a checkpoint (networks, optimiser, buffer, reward model, labels) after each batch past this
+                          # many frames since the last one, at the end, and on SIGINT/SIGTERM
+  keep_last: 2            # checkpoints kept in run_dir/checkpoints
+
+hydra:
+  job:
+    name: train
+  run:
+    dir: ${run_dir}
+  sweep:
+    dir: runs/train-multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}

@@ -1,0 +1,343 @@
+"""Online preference feedback during SAC training, as Trainer hooks (PEBBLE's loop, the report's few-shot).
+
+Every ``every_frames`` frames, until the query budget is spent, :class:`FeedbackHook`
+runs one feedback session:
+
+1. candidate pairs of ``segment_length``-step segments from the replay buffer's most
+   recent ``recent_frames`` transitions, never crossing an episode boundary (segments are
+   found by sorting the rows by ``episode`` and ``step_count``, which :class:`EpisodeIndex`
+   stores with every transition);
+2. the ``queries_per_session`` most informative of them by ``method`` (uniform,
+   disagreement or entropy: :func:`~pipeline.meta.queries.select_queries`);
+3. labels from the labeler on the env's true rewards of both segments (a simulated
+   :class:`~pipeline.preferences.Teacher`, or anything with its ``label`` method);
+4. a reward update on every label so far: ``adapt`` (few-shot) re-adapts the meta-init
+   with the report's SGD steps (:func:`~pipeline.meta.adapt`), ``train`` (PEBBLE) runs
+   Adam epochs of the Bradley-Terry loss on the live model;
+5. the whole buffer relabelled with the new model (the env's
+   :class:`~transforms.PreferenceReward` forward, in chunks), so the critic learns from
+   one reward function.
+
+The live model is the one the env's PreferenceReward holds, so the next env step already
+uses the update. The labels, the query count and the schedule are the hook's state,
+checkpointed with the run (the replay buffer and the model are saved by the Trainer).
+:class:`StateEntropyReward` is PEBBLE's optional unsupervised phase before the first session.
+"""
+from __future__ import annotations
+
+import copy
+import math
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import ReplayBuffer
+from torchrl.trainers import Trainer, TrainerHookBase
+
+from pipeline.meta.algorithms import adapt
+from pipeline.meta.queries import QUERY_METHODS, select_queries
+from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model, fit_epoch
+
+__all__ = ["EpisodeIndex", "FeedbackHook", "StateEntropyReward", "UPDATE_RULES", "segment_starts_in", "relabel_buffer"]
+
+#: ``adapt``: the report's few-shot SGD steps from the meta-init; ``train``: PEBBLE's Adam epochs.
+UPDATE_RULES = ("adapt", "train")
+
+
+class EpisodeIndex(TrainerHookBase):
+    """Writes ``episode`` (int64 ``[..., 1]``), an id unique over the run, into every collected batch.
+
+    Env ``e``'s episode that started at its global step ``t0`` gets id ``t0 * num_envs + e``;
+    ``t0`` is the step's global time minus ``step_count``. Global time comes from the
+    Trainer's frame count, which checkpoints restore, so ids stay unique across resumes.
+    """
+
+    def __init__(self, num_envs: int):
+        self.num_envs = num_envs
+        self._trainer: Trainer | None = None
+
+    def __call__(self, batch: TensorDictBase) -> TensorDictBase:
+        *envs, steps = batch.shape  # [env, time], or [worker, env, time] across processes
+        time = self._trainer.collected_frames // self.num_envs + torch.arange(steps)
+        start = time.view(*[1] * len(envs), steps, 1) - batch.get("step_count")
+        batch.set("episode", start * self.num_envs + torch.arange(math.prod(envs)).view(*envs, 1, 1))
+        return batch
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        pass
+
+    def register(self, trainer: Trainer, name: str = "episode_index") -> None:
+        self._trainer = trainer
+        trainer.register_op("batch_process", self)
+
+
+def segment_starts_in(episode: torch.Tensor, step: torch.Tensor, segment_length: int) -> torch.Tensor:
+    """``[S, segment_length]`` row indices of every run of ``segment_length`` consecutive steps of one episode.
+
+    Rows may come in any order (a replay buffer's batches interleave envs).
+
+    Examples:
+        >>> episode = torch.tensor([0, 0, 1, 0, 1, 1])
+        >>> step = torch.tensor([0, 1, 0, 2, 1, 2])
+        >>> segment_starts_in(episode, step, 3)
+        tensor([[0, 1, 3],
+                [2, 4, 5]])
+    """
+    episode, step = episode.reshape(-1), step.reshape(-1)
+    order = torch.argsort(step, stable=True)
+    order = order[torch.argsort(episode[order], stable=True)]
+    if len(order) < segment_length:
+        return torch.zeros(0, segment_length, dtype=torch.long)
+    windows = order.unfold(0, segment_length, 1)  # [S, k] candidate runs in sorted order
+    same = episode[windows[:, -1]] == episode[windows[:, 0]]
+    consecutive = step[windows[:, -1]] - step[windows[:, 0]] == segment_length - 1
+    return windows[same & consecutive]
+
+
+@torch.no_grad()
+def relabel_buffer(buffer: ReplayBuffer, reward, chunk_size: int = 65536) -> None:
+    """Recompute ``("next", "reward")`` of every stored transition with ``reward`` (a PreferenceReward), in place."""
+    storage = buffer.storage
+    for index in torch.arange(len(buffer)).split(chunk_size):
+        chunk = storage.get(index)
+        storage.set(index, reward(chunk), set_cursor=False)
+
+
+class StateEntropyReward(TrainerHookBase):
+    """PEBBLE's unsupervised pre-training: until ``until_frame``, learn from a state-entropy bonus instead.
+
+    Each sampled minibatch's ``("next", "reward")`` becomes the distance from its
+    ``observation`` to the ``k``-th nearest observation in the whole buffer (a particle
+    estimate of state entropy, Liu & Abbeel 2021), divided by the running standard
+    deviation of those distances, as PEBBLE does. The stored rewards are not touched: the
+    first feedback session relabels the buffer with the learned reward anyway.
+
+    Args:
+        buffer (ReplayBuffer): SAC's buffer.
+        until_frame (int): frames after which minibatches keep their reward.
+        k (int, optional): the neighbour. Defaults to 5 (PEBBLE's).
+        chunk_size (int, optional): buffer rows compared at once. Defaults to 16384.
+    """
+
+    def __init__(self, buffer: ReplayBuffer, until_frame: int, k: int = 5, chunk_size: int = 16384):
+        from pipeline.rl.models import RunningNorm
+
+        if k < 1:
+            raise ValueError(f"k must be >= 1, got {k}")
+        self.buffer, self.until_frame, self.k, self.chunk_size = buffer, until_frame, k, chunk_size
+        self.stats = RunningNorm(())
+        self._trainer: Trainer | None = None
+
+    @torch.no_grad()
+    def bonus(self, observation: torch.Tensor) -> torch.Tensor:
+        """``[B, 1]``: the distance of each observation to its ``k``-th nearest stored one (itself included, as PEBBLE)."""
+        nearest = None
+        for index in torch.arange(len(self.buffer)).split(self.chunk_size):
+            distances = torch.cdist(observation, self.buffer.storage.get(index)["observation"])
+            nearest = distances if nearest is None else torch.cat([nearest, distances], 1)
+            nearest = nearest.topk(min(self.k + 1, nearest.shape[1]), dim=1, largest=False).values
+        return nearest[:, -1:]
+
+    def __call__(self, batch: TensorDictBase) -> TensorDictBase:
+        if self._trainer.collected_frames >= self.until_frame:
+            return batch
+        bonus = self.bonus(batch.get("observation"))
+        self.stats.update(bonus)
+        batch.set(("next", "reward"), (bonus / self.stats.scale).to(batch.get(("next", "reward")).dtype))
+        return batch
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.stats.state_dict()
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.stats.load_state_dict(state_dict)
+
+    def register(self, trainer: Trainer, name: str = "state_entropy") -> None:
+        self._trainer = trainer
+        trainer.register_op("process_optim_batch", self)  # after the buffer's sample
+        trainer.register_module(name, self)
+
+
+class FeedbackHook(TrainerHookBase):
+    """One feedback session every ``every_frames`` frames from ``start_frame`` on, until ``budget`` queries.
+
+    Args:
+        buffer (ReplayBuffer): SAC's buffer, holding ``observation``, ``action``, ``episode``,
+            ``step_count`` and ``("next", "env_reward")``.
+        reward (PreferenceReward): the env's learned-reward transform; its ``reward_model``
+            (an ensemble) is updated in place.
+        labeler: ``label(rewards_pair [P, 2, k], generator=...) -> (labels [P], keep [P])``,
+            e.g. a :class:`~pipeline.preferences.Teacher`.
+        update (str): one of :data:`UPDATE_RULES`.
+        every_frames (int): frames between sessions.
+        start_frame (int): frames before the first session.
+        queries_per_session (int): queries labelled per session (the last one may get fewer).
+        budget (int): total queries, ``>= queries_per_session``.
+        method (str): one of :data:`~pipeline.meta.queries.QUERY_METHODS`.
+        segment_length (int): steps per segment (25, the report's).
+        num_candidates (int): candidate pairs drawn per session, ``>= queries_per_session``.
+        recent_frames (int): the newest transitions segments are drawn from.
+        adapt_steps, adapt_lr: the ``adapt`` rule's SGD steps and step size.
+        epochs, batch_size, lr: the ``train`` rule's Adam epochs, pairs per step, step size.
+        seed (int): seeds candidates, uniform selection, noisy teachers and minibatches.
+    """
+
+    def __init__(
+        self,
+        buffer: ReplayBuffer,
+        reward,
+        labeler,
+        *,
+        update: str,
+        every_frames: int,
+        start_frame: int,
+        queries_per_session: int,
+        budget: int,
+        method: str,
+        segment_length: int = 25,
+        num_candidates: int = 100,
+        recent_frames: int = 10_000,
+        adapt_steps: int = 10,
+        adapt_lr: float = 0.01,
+        epochs: int = 50,
+        batch_size: int = 128,
+        lr: float = 3e-4,
+        seed: int = 0,
+    ):
+        if update not in UPDATE_RULES:
+            raise ValueError(f"update must be one of {', '.join(UPDATE_RULES)}, got {update!r}")
+        if method not in QUERY_METHODS:
+            raise ValueError(f"method must be one of {', '.join(QUERY_METHODS)}, got {method!r}")
+        if not 1 <= queries_per_session <= budget:
+            raise ValueError(
+                f"the query budget ({budget}) must hold at least one session of queries_per_session={queries_per_session}"
+            )
+        if num_candidates < queries_per_session:
+            raise ValueError(f"num_candidates={num_candidates} must be >= queries_per_session={queries_per_session}")
+        if not callable(getattr(labeler, "label", None)):
+            raise ValueError(f"the labeler must have a label(rewards_pair) method, got {type(labeler).__name__}")
+        self.buffer, self.reward, self.labeler = buffer, reward, labeler
+        self.model = reward.reward_model
+        self.init_model = copy.deepcopy(self.model) if update == "adapt" else None  # the meta-init, kept fixed
+        self.update, self.method = update, method
+        self.every_frames, self.queries_per_session, self.budget = every_frames, queries_per_session, budget
+        self.segment_length, self.num_candidates, self.recent_frames = segment_length, num_candidates, recent_frames
+        self.adapt_steps, self.adapt_lr = adapt_steps, adapt_lr
+        self.epochs, self.batch_size, self.lr = epochs, batch_size, lr
+        self.generator = torch.Generator().manual_seed(seed)
+        self.next_frame = start_frame
+        self.sessions = 0
+        obs_dim, action_dim = self.model.architecture.obs_dim, self.model.architecture.action_dim
+        self.labelled = TensorDict(
+            observation=torch.zeros(0, 2, segment_length, obs_dim),
+            action=torch.zeros(0, 2, segment_length, action_dim),
+            label=torch.zeros(0),
+            weight=torch.zeros(0),
+            batch_size=[0],
+        )
+        self._trainer: Trainer | None = None
+
+    @classmethod
+    def from_config(cls, cfg, buffer: ReplayBuffer, reward) -> FeedbackHook:
+        """The hook of a :class:`~pipeline.config.TrainSACConfig`'s ``feedback`` section."""
+        from pipeline.preferences import make_teacher
+
+        fb = cfg.feedback
+        return cls(
+            buffer, reward, make_teacher(fb.teacher), update=fb.update, every_frames=fb.every_frames,
+            start_frame=fb.start_frame, queries_per_session=fb.queries_per_session, budget=fb.budget,
+            method=fb.method, segment_length=fb.segment_length, num_candidates=fb.num_candidates,
+            recent_frames=fb.recent_frames, adapt_steps=fb.adapt_steps, adapt_lr=fb.adapt_lr, epochs=fb.epochs,
+            batch_size=fb.batch_size, lr=fb.lr, seed=cfg.seed,
+        )
+
+    @property
+    def queries_used(self) -> int:
+        return len(self.labelled)
+
+    def candidates(self) -> TensorDictBase | None:
+        """``num_candidates`` random pairs of recent segments, ``[C]`` of ``[2, k, ...]`` entries; ``None`` if too few."""
+        capacity, size = self.buffer.storage.max_size, len(self.buffer)
+        recent = min(self.recent_frames, size)
+        rows = (self.buffer.write_count - recent + torch.arange(recent)) % capacity
+        stored = self.buffer.storage.get(rows)
+        runs = segment_starts_in(stored["episode"], stored["step_count"], self.segment_length)
+        if len(runs) < 2:
+            return None
+        picks = torch.randint(len(runs), (self.num_candidates, 2), generator=self.generator)
+        segments = self.buffer.storage.get(rows[runs[picks]].reshape(-1))
+        segments = segments.select("observation", "action", ("next", "env_reward"))
+        segments = segments.reshape(self.num_candidates, 2, self.segment_length)
+        segments.batch_size = [self.num_candidates]  # pairs, as BradleyTerryLoss reads them
+        return segments
+
+    def ask(self, segments: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """The labeler's ``(labels, keep)`` for ``[P]`` pairs: the one call a human labeler replaces."""
+        rewards = segments.get(("next", "env_reward")).squeeze(-1)  # [P, 2, k]
+        return self.labeler.label(rewards, generator=self.generator)
+
+    def update_reward(self) -> None:
+        """Fit the live model to every label so far (``adapt``: from the meta-init; ``train``: Adam epochs)."""
+        if self.update == "adapt":
+            adapted = adapt(self.init_model, self.labelled, self.adapt_steps, self.adapt_lr)
+            self.model.load_state_dict(adapted.state_dict())
+            return
+        loss_fn = BradleyTerryLoss(self.model)
+        optimizer = torch.optim.Adam(self.model.parameters(), lr=self.lr)
+        for _ in range(self.epochs):
+            fit_epoch(loss_fn, optimizer, self.labelled, self.batch_size, self.generator)
+
+    def session(self) -> dict[str, float] | None:
+        """Ask, label, update the reward, relabel the buffer; the session's metrics (``None`` if no segments yet)."""
+        candidates = self.candidates()
+        if candidates is None:
+            return None
+        wanted = min(self.queries_per_session, self.budget - self.queries_used)
+        chosen = candidates[select_queries(self.model, candidates, wanted, self.method, self.generator)]
+        labels, keep = self.ask(chosen)
+        new = TensorDict(
+            observation=chosen["observation"], action=chosen["action"], label=labels.float(), weight=keep.float(),
+            batch_size=[wanted],
+        )
+        self.labelled = torch.cat([self.labelled, new])
+        self.update_reward()
+        relabel_buffer(self.buffer, self.reward)
+        self.sessions += 1
+        fit = evaluate_reward_model(self.model, self.labelled)
+        return {
+            "feedback/queries": self.queries_used,
+            "feedback/sessions": self.sessions,
+            "feedback/label_accuracy": fit["accuracy"].item(),  # the model's agreement with every label so far
+        }
+
+    def __call__(self, batch: TensorDictBase) -> dict[str, float] | None:
+        frames = self._trainer.collected_frames
+        if frames < self.next_frame or self.queries_used >= self.budget:
+            return None
+        out = self.session()
+        if out is not None:  # else retried after the next batch, once segments exist
+            self.next_frame = (frames // self.every_frames + 1) * self.every_frames
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "next_frame": self.next_frame,
+            "sessions": self.sessions,
+            "generator": self.generator.get_state(),
+            "labelled": self.labelled.to_dict(),
+            "reward_model": self.model.state_dict(),
+        }
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.next_frame, self.sessions = int(state_dict["next_frame"]), int(state_dict["sessions"])
+        self.generator.set_state(state_dict["generator"])
+        self.labelled = TensorDict(state_dict["labelled"], batch_size=[len(state_dict["labelled"]["label"])])
+        self.model.load_state_dict(state_dict["reward_model"])
+
+    def register(self, trainer: Trainer, name: str = "feedback") -> None:
+        self._trainer = trainer
+        trainer.register_op("post_steps_log", self)
+        trainer.register_module(name, self)

@@ -1,0 +1,241 @@
+"""SAC on a Meta-World task, from TorchRL parts on TorchRL's Trainer (seed 003's learner).
+
+The algorithm and its defaults are PEBBLE's / HS22's SAC (configs/train_sac.yaml): Adam
+at 3e-4 for actor, critics and temperature, minibatches of 512 from a replay buffer,
+Polyak target critics (tau 0.005), discount 0.99, uniformly random actions for the first
+``collector.init_random_frames`` frames. The file follows TorchRL's sota ``sac`` order:
+env, models, collector, buffer, loss, optimiser, logger, then the Trainer and its hooks.
+Where it departs from PEBBLE, and why:
+
+- The networks are 256-256 ReLU MLPs by default (PEBBLE: 3x256, HS22: 2x1024), sized
+  for CPU budgets; ``model.hidden_sizes`` sets them.
+- ``env.num_envs`` copies of the task are stepped as one batch and each batch of
+  ``collector.frames_per_batch`` frames is followed by ``utd_ratio * frames_per_batch``
+  updates (PEBBLE: one env, one update per step, the same ratio).
+- Meta-World ends episodes only by truncation (500 steps); the TD target zeroes the
+  bootstrap only on ``terminated``, never set, so every step bootstraps from the next
+  state's value, the last step of an episode included.
+- One Adam over actor, critics and ``log_alpha``, stepped on the summed losses: SACLoss
+  detaches what each loss must not move (critics in the actor loss, the policy in the
+  temperature loss), so this is the same update as three optimisers at one learning rate.
+
+The reward is the env's (``reward.kind: env``) or a learned one (``preference``:
+:class:`~transforms.PreferenceReward` over a saved :class:`~pipeline.rewards.RewardEnsemble`),
+which the online feedback hook (:mod:`pipeline.rl.feedback`) can update from a teacher's
+labels during training, relabelling the replay buffer after each update. The env's own
+reward travels as ``env_reward``: logged returns and success are always the task's.
+
+The run directory holds ``config.yaml``, ``logs/`` and ``checkpoints/``; a checkpoint
+holds the networks, target critics, optimiser, temperature, replay buffer and, with
+feedback, the reward model and every label so far. Running the same config resumes.
+"""
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from torch import nn
+from torchrl.checkpoint import Checkpoint, CheckpointRotation
+from torchrl.collectors import Collector
+from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+from torchrl.envs import TransformedEnv
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import SACLoss, SoftUpdate
+from torchrl.record.loggers import CSVLogger, TensorboardLogger
+from torchrl.trainers import DefaultOptimizationStepper, Trainer
+
+from pipeline.envs import make_batched_env
+from pipeline.rl.feedback import EpisodeIndex, FeedbackHook, StateEntropyReward
+from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, ReplayBufferHook, resume
+from pipeline.rl.models import ACTIVATIONS
+from pipeline.rl.ppo import EVAL_SEED_OFFSET, _claim_run_dir
+from pipeline.rl.rewards import make_reward_transform
+
+__all__ = ["make_sac_env", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "BUFFER_KEYS", "SafeReplayBuffer"]
+
+#: what the buffer stores: the loss's inputs, the env's reward, and what segments need
+#: (``episode`` and ``step_count``, so a segment never crosses an episode boundary).
+BUFFER_KEYS = (
+    "observation", "action", "step_count", "episode",
+    ("next", "observation"), ("next", "reward"), ("next", "env_reward"), ("next", "done"), ("next", "terminated"),
+)
+
+
+class SafeReplayBuffer(TensorDictReplayBuffer):
+    """TorchRL's replay buffer, whose ``dumps`` writes no pickle.
+
+    ``dumps`` saves storage, sampler and writer as memmaps and JSON, and the prefetch
+    queue as a pickle that ``loads`` unpickles. Without prefetching the queue is empty,
+    so it is not written at all and never read back: a checkpoint loads without pickle.
+    """
+
+    def _dump_prefetch_state(self, path: Path, prefetch_state: dict) -> None:
+        if prefetch_state["queue"]:
+            raise ValueError("SafeReplayBuffer cannot save a prefetch queue (it would be a pickle); use prefetch=None")
+
+    def _load_prefetch_state(self, path: Path) -> None:
+        return None
+
+
+def make_sac_env(cfg, num_envs: int, seed: int, *, evaluation: bool = False) -> TransformedEnv:
+    """The batched task with the run's reward (the env's when ``evaluation``); actions are in ``[-1, 1]`` already."""
+    env = make_batched_env(
+        cfg.env.task, num_envs, seed, num_workers=cfg.env.num_workers, max_episode_steps=cfg.env.max_episode_steps
+    )
+    reward = None if evaluation else make_reward_transform(cfg.reward, task=cfg.env.task, seed=seed)
+    if reward is not None:
+        env.append_transform(reward)
+    return env
+
+
+def make_sac_actor(observation_dim: int, action_spec, hidden_sizes, activation: str = "relu") -> ProbabilisticActor:
+    """A tanh-squashed Gaussian policy with a state-dependent scale (``observation`` -> ``action``).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> actor = make_sac_actor(39, Bounded(-1.0, 1.0, shape=(4,)), [8])
+        >>> td = actor(TensorDict(observation=torch.zeros(2, 39), batch_size=[2]))
+        >>> td["action"].shape, bool(td["action"].abs().max() <= 1)
+        (torch.Size([2, 4]), True)
+    """
+    action_dim = action_spec.shape[-1]
+    net = nn.Sequential(
+        MLP(in_features=observation_dim, out_features=2 * action_dim, num_cells=list(hidden_sizes),
+            activation_class=ACTIVATIONS[activation]),
+        NormalParamExtractor(),  # loc, and scale = biased softplus of the second half (TorchRL's SAC)
+    )
+    return ProbabilisticActor(
+        TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        spec=action_spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+        return_log_prob=False,
+    )
+
+
+def make_sac_qvalue(observation_dim: int, action_dim: int, hidden_sizes, activation: str = "relu") -> ValueOperator:
+    """``Q(s, a)``: ``observation``, ``action`` -> ``state_action_value``; SACLoss makes its copies."""
+    net = MLP(in_features=observation_dim + action_dim, out_features=1, num_cells=list(hidden_sizes),
+              activation_class=ACTIVATIONS[activation])
+    return ValueOperator(net, in_keys=["observation", "action"], out_keys=["state_action_value"])
+
+
+def make_sac_loss(
+    actor: ProbabilisticActor,
+    qvalue: ValueOperator,
+    action_spec,
+    gamma: float,
+    alpha_init: float,
+    target_entropy: float | None = None,
+    fixed_alpha: bool = False,
+) -> SACLoss:
+    """Clipped double-Q SAC (two critics, target copies) with a TD(0) target that bootstraps unless ``terminated``.
+
+    ``target_entropy=None`` is ``-action_dim``. The squared TD error is summed over the two
+    critics and averaged over the minibatch (TorchRL's ``l2``).
+    """
+    loss = SACLoss(
+        actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=alpha_init, fixed_alpha=fixed_alpha,
+        target_entropy="auto" if target_entropy is None else target_entropy, action_spec=action_spec,
+    )
+    loss.make_value_estimator(gamma=gamma)  # TD(0): r + gamma * (1 - terminated) * V(s')
+    return loss
+
+
+def make_sac_trainer(cfg) -> Trainer:
+    """Assemble SAC for ``cfg`` (a :class:`~pipeline.config.TrainSACConfig`); resumes the run in ``cfg.run_dir``."""
+    # ---- seeding: the same seed gives the same networks, goals, random frames and minibatches
+    random.seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.num_threads)
+    run_dir = Path(cfg.run_dir)
+
+    # ---- env (with the learned reward on top, if any)
+    env = make_sac_env(cfg, cfg.env.num_envs, cfg.seed)
+    observation_dim = env.observation_spec["observation"].shape[-1]
+    action_spec = env.action_spec_unbatched
+
+    # ---- models: tanh-Gaussian actor, two Q networks (SACLoss clones the second and the targets)
+    actor = make_sac_actor(observation_dim, action_spec, cfg.model.hidden_sizes, cfg.model.activation)
+    qvalue = make_sac_qvalue(observation_dim, action_spec.shape[-1], cfg.model.hidden_sizes, cfg.model.activation)
+
+    # ---- collector: uniformly random actions for the first init_random_frames, then the sampled policy
+    collector = Collector(
+        env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=cfg.collector.total_frames,
+        init_random_frames=cfg.collector.init_random_frames,
+    )
+
+    # ---- buffer: memory-mapped, uniform sampling; saved with the checkpoint (TorchRL's dumps)
+    buffer = SafeReplayBuffer(storage=LazyMemmapStorage(cfg.buffer.capacity), batch_size=cfg.buffer.batch_size)
+
+    # ---- loss: clipped double-Q SAC with a learned temperature; the TD(0) target bootstraps
+    # unless ``terminated`` (Meta-World only truncates)
+    loss = make_sac_loss(actor, qvalue, action_spec, cfg.loss.gamma, cfg.loss.alpha_init, cfg.loss.target_entropy)
+    target_updater = SoftUpdate(loss, tau=cfg.optim.tau)
+
+    # ---- optimiser: one Adam over actor, critics and log_alpha (see the module docstring); fused,
+    # as PPO's: one kernel for all the tensors (saves ~2 ms per update on CPU, measured with cProfile)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr, fused=True)
+
+    # ---- logger: the same metric names as PPO (train/*, eval/*, time/*), so `rewardpipe plot` reads both
+    if cfg.logger.backend == "tensorboard":
+        logger = TensorboardLogger(exp_name="logs", log_dir=str(run_dir))
+    else:
+        logger = CSVLogger(exp_name="logs", log_dir=str(run_dir), video_format=cfg.logger.video_format)
+
+    # ---- trainer: per batch, utd_ratio * frames_per_batch updates, each followed by a Polyak step
+    trainer = Trainer(
+        collector=collector,
+        total_frames=cfg.collector.total_frames,
+        frame_skip=1,
+        optim_steps_per_batch=cfg.optim_steps_per_batch,
+        loss_module=loss,
+        optimizer=optimizer,
+        optimization_stepper=DefaultOptimizationStepper(),
+        replay_buffer=buffer,  # checkpointed with the run
+        target_net_updater=target_updater,
+        clip_grad_norm=cfg.optim.max_grad_norm is not None,
+        clip_norm=cfg.optim.max_grad_norm,
+        logger=logger,
+        log_interval=0,
+        progress_bar=cfg.progress,
+        checkpoint=Checkpoint(),
+        checkpoint_rotation=CheckpointRotation(run_dir / "checkpoints", keep_last=cfg.checkpoint.keep_last),
+        save_trainer_interval=cfg.checkpoint.every_frames,
+        auto_log_optim_steps=False,
+    )
+    # batch_process: number the episodes, then store the batch; every step samples a minibatch
+    EpisodeIndex(cfg.env.num_envs).register(trainer)
+    keys = [key for key in BUFFER_KEYS if cfg.reward.kind != "env" or key != ("next", "env_reward")]  # env: no copy
+    ReplayBufferHook(buffer, keys=keys).register(trainer)
+    trainer.register_op("post_optim", target_updater.step)  # after every update, as PEBBLE
+    if cfg.feedback.unsupervised_frames:  # PEBBLE's state-entropy phase after the random frames
+        until = cfg.collector.init_random_frames + cfg.feedback.unsupervised_frames
+        StateEntropyReward(buffer, until, k=cfg.feedback.entropy_k).register(trainer)
+    if cfg.feedback.budget:
+        FeedbackHook.from_config(cfg, buffer, env.transform[-1]).register(trainer)
+    EpisodeStats().register(trainer)
+    OptimizationStats().register(trainer)
+    if cfg.eval.every_frames:
+        eval_env = make_sac_env(cfg, cfg.eval.num_episodes, cfg.seed + EVAL_SEED_OFFSET, evaluation=True)
+        Evaluation(eval_env, actor, every_frames=cfg.eval.every_frames, max_episode_steps=cfg.env.max_episode_steps).register(trainer)
+    resume(trainer)
+    return trainer
+
+
+def train_sac(cfg) -> Trainer:
+    """Train SAC from ``cfg`` in ``cfg.run_dir``, resuming the run there; returns the finished Trainer.
+
+    SIGINT/SIGTERM stop it after the current batch with a checkpoint, so that the same call resumes it.
+    """
+    _claim_run_dir(cfg)
+    trainer = make_sac_trainer(cfg)
+    with trainer.stop_on_signal():
+        trainer.train()
+    return trainer

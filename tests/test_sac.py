@@ -1,0 +1,159 @@
+"""SAC (pipeline.rl.sac): the TD target on truncation, short runs, seeding, resume, config selection and errors."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torch import nn
+from torchrl.data import Bounded
+from torchrl.modules import ValueOperator
+
+from pipeline.cli import check_command_line, main
+from pipeline.config import TrainPPOConfig, TrainSACConfig
+from pipeline.rewards import RewardEnsemble
+from pipeline.rl.sac import make_sac_actor, make_sac_loss, make_sac_trainer, train_sac
+
+# Two envs of 100-step episodes, 100 frames per batch, 20 updates of 32 after 100 random frames, 16-16 nets.
+SMALL = [
+    "learner=sac", "env.task=reach-v3", "env.num_envs=2", "env.max_episode_steps=100", "collector.frames_per_batch=100",
+    "collector.total_frames=300", "collector.init_random_frames=100", "optim.utd_ratio=0.2", "buffer.batch_size=32",
+    "buffer.capacity=1000", "model.hidden_sizes=[16,16]", "eval.every_frames=200", "eval.num_episodes=2",
+    "checkpoint.every_frames=100", "progress=false", "num_threads=1",
+]
+
+
+def small_config(run_dir: Path, *overrides: str) -> TrainSACConfig:
+    (cfg,) = check_command_line("train", [*SMALL, f"run_dir={run_dir}", *overrides])
+    return cfg
+
+
+def read_csv(run_dir: Path, metric: str) -> list[tuple[int, float]]:
+    rows = (Path(run_dir) / "logs" / "scalars" / f"{metric}.csv").read_text().splitlines()
+    return [(int(frames), float(value)) for frames, value in (row.split(",") for row in rows)]
+
+
+# ---------------------------------------------------------------- the TD target
+class ConstantQ(nn.Module):
+    """Q(s, a) = c everywhere (no ``reset_parameters``, so SACLoss's critic copies keep c)."""
+
+    def __init__(self, c: float):
+        super().__init__()
+        self.c = nn.Parameter(torch.tensor([c]))
+
+    def forward(self, observation, action):
+        return self.c.expand(*observation.shape[:-1], 1)
+
+
+def test_td_target_bootstraps_on_truncation_not_on_termination():
+    spec = Bounded(-1.0, 1.0, shape=(4,))
+    actor = make_sac_actor(3, spec, [8])
+    qvalue = ValueOperator(ConstantQ(3.0), in_keys=["observation", "action"], out_keys=["state_action_value"])
+    # alpha ~ 0: V(s') = min_i Q_i(s', a') = 3 whatever a'
+    loss = make_sac_loss(actor, qvalue, spec, gamma=0.9, alpha_init=1e-9, fixed_alpha=True)
+    column = lambda *values: torch.tensor(values).view(-1, 1)  # noqa: E731
+    batch = TensorDict(
+        observation=torch.zeros(2, 3), action=torch.zeros(2, 4),
+        next=TensorDict(
+            observation=torch.zeros(2, 3), reward=column(1.0, 1.0),
+            done=column(True, True), terminated=column(False, True), truncated=column(True, False), batch_size=[2],
+        ),
+        batch_size=[2],
+    )
+    # truncated: target 1 + 0.9 * 3 = 3.7, error 0.49; terminated: target 1, error 4; two critics, batch mean
+    assert loss(batch)["loss_qvalue"].item() == pytest.approx(2 * (0.49 + 4.0) / 2, abs=1e-5)
+
+
+# ---------------------------------------------------------------- short runs
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory) -> Path:
+    run_dir = tmp_path_factory.mktemp("sac") / "run"
+    train_sac(small_config(run_dir))
+    return run_dir
+
+
+def test_short_training_logs_ppo_metric_names_and_checkpoints(short_run):
+    for metric in ("train/loss_qvalue", "train/loss_actor", "train/loss_alpha", "train/alpha", "time/fps",
+                   "train/episode_return", "train/episode_success", "eval/success_rate", "eval/return"):
+        assert read_csv(short_run, metric), metric
+    # updates only once the random frames are in: the batches ending at 100, 200, 300 frames
+    assert [frames for frames, _ in read_csv(short_run, "train/loss_qvalue")] == [100, 200, 300]
+    assert [value for _, value in read_csv(short_run, "train/optim_steps")] == [20, 40, 60]
+    assert [frames for frames, _ in read_csv(short_run, "eval/success_rate")] == [200]
+    assert all(0.0 <= value <= 1.0 for _, value in read_csv(short_run, "eval/success_rate"))
+    assert (short_run / "config.yaml").exists()
+    (checkpoint,) = sorted((short_run / "checkpoints").iterdir())[-1:]
+    assert checkpoint.name.endswith("300")
+    assert not list(checkpoint.rglob("*.pkl")), "nothing is pickled"
+
+
+def test_same_seed_same_first_losses_other_seed_other_losses(short_run, tmp_path):
+    again, other = tmp_path / "again", tmp_path / "other"
+    train_sac(small_config(again, "collector.total_frames=100"))
+    train_sac(small_config(other, "collector.total_frames=100", "seed=2"))
+    first = read_csv(short_run, "train/loss_qvalue")[0]
+    assert read_csv(again, "train/loss_qvalue")[0] == first
+    assert read_csv(other, "train/loss_qvalue")[0] != first
+
+
+def test_resume_restores_the_replay_buffer_networks_and_frame_count(short_run, tmp_path):
+    run_dir = tmp_path / "run"
+    stopped = train_sac(small_config(run_dir, "collector.total_frames=200"))
+    actor_state = {k: v.clone() for k, v in stopped.loss_module.actor_network_params.flatten_keys().items()}
+    resumed = make_sac_trainer(small_config(run_dir, "collector.total_frames=300"))
+    assert resumed.collected_frames == 200 and len(resumed.replay_buffer) == 200
+    torch.testing.assert_close(resumed.replay_buffer[:], stopped.replay_buffer[:])
+    for key, value in resumed.loss_module.actor_network_params.flatten_keys().items():
+        torch.testing.assert_close(value.data, actor_state[key])
+    resumed.train()
+    assert [frames for frames, _ in read_csv(run_dir, "train/loss_qvalue")] == [100, 200, 300]
+
+
+# ---------------------------------------------------------------- choosing the learner, config errors
+def test_ppo_stays_the_default_and_sac_is_chosen_by_learner_or_experiment():
+    (ppo,) = check_command_line("train", [])
+    (sac,) = check_command_line("train", ["learner=sac", "optim.tau=0.01"])
+    (pebble,) = check_command_line("train", ["+experiment=sac_pebble", "feedback.budget=50"])
+    assert isinstance(ppo, TrainPPOConfig) and isinstance(sac, TrainSACConfig) and sac.optim.tau == 0.01
+    assert pebble.reward.kind == "preference" and pebble.feedback.budget == 50 and pebble.feedback.update == "train"
+    (default,) = check_command_line("train", ["learner=sac"])  # HS22 / PEBBLE's SAC
+    assert (default.optim.lr, default.buffer.batch_size, default.optim.tau, default.loss.gamma) == (3e-4, 512, 0.005, 0.99)
+    assert default.collector.init_random_frames == 5000 and list(default.model.hidden_sizes) == [256, 256]
+
+
+@pytest.fixture(scope="module")
+def narrow_reward_model(tmp_path_factory) -> Path:
+    return RewardEnsemble(obs_dim=38, hidden_dim=4, num_members=1).save(tmp_path_factory.mktemp("rm") / "rm.safetensors")
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["learner=sac", "optim.clip_epsilon=0.1"], "unknown config key 'optim.clip_epsilon'"),
+        (["learner=sac", "optim.tau=0"], "optim.tau must be in (0, 1], got 0.0"),
+        (["learner=sac", "collector.frames_per_batch=201"], "must be a positive multiple of env.num_envs=4"),
+        (["learner=sac", "reward.kind=subgoal"], "reward.kind must be one of env, preference, got 'subgoal'"),
+        (["learner=sac", "reward.kind=preference"], "needs reward.preference.path (a saved reward ensemble) or feedback.budget > 0"),
+        (["+experiment=sac_pebble", "feedback.budget=5"], "feedback.budget=5 is below one session of feedback.queries_per_session=10"),
+        (["+experiment=sac_pebble", "feedback.teacher=null"], "feedback.teacher must name a simulated teacher (oracle, noisy"),
+        (["+experiment=sac_pebble", "feedback.teacher=human"], "got 'human'"),
+        (["+experiment=sac_pebble", "feedback.update=adapt"], "feedback.update=adapt adapts a meta-init: set reward.preference.path"),
+        (["learner=sac", "feedback.budget=10"], "feedback.budget=10 needs reward.kind=preference"),
+        (["reward.kind=preference"], "reward.kind=preference is SAC's"),
+        (["+experiment=sac_pebble", "feedback.unsupervised_frames=1000"], "feedback.start_frame=5000 falls in the unsupervised phase"),
+    ],
+)
+def test_bad_config_is_one_line_before_training(overrides, message, tmp_path, capsys):
+    assert main(["train", f"run_dir={tmp_path / 'run'}", *overrides]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_reward_model_of_other_input_size_is_refused_before_training(narrow_reward_model, tmp_path, capsys):
+    overrides = ["+experiment=sac_few_shot", f"reward.preference.path={narrow_reward_model}", f"run_dir={tmp_path / 'run'}"]
+    assert main(["train", *overrides]) == 2
+    (err,) = capsys.readouterr().err.strip().splitlines()
+    assert "takes observation 38 + action 4 = 42 inputs, drawer-open-v3 gives observation 39 + action 4 = 43" in err
+    assert not (tmp_path / "run").exists()
