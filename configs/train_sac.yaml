@@ -57,7 +57,7 @@ feedback:                 # online preference feedback (pipeline/rl/feedback.py)
   every_frames: 5000      # frames between sessions
   start_frame: ${collector.init_random_frames}  # frames before the first session (segments come from the random frames)
   method: disagreement    # uniform | disagreement (std over members of P) | entropy (of the members' mean P)
-  teacher: oracle         # the simulated teacher (B-Pref presets: oracle, noisy, mistake, skip, myopic, equal)
+  teacher: oracle         # the simulated teacher (B-Pref presets: oracle, noisy, mistake, skip, myopic, equal) | human (feedback.human)
   update: train           # train: Adam epochs on all labels so far (PEBBLE) | adapt: SGD steps from the meta-init in reward.preference.path (few-shot)
   segment_length: 25      # steps per segment (the report: 25)
   num_candidates: 200     # random segment pairs the queries are chosen from, per session
@@ -70,6 +70,19 @@ feedback:                 # online preference feedback (pipeline/rl/feedback.py)
   unsupervised_frames: 0  # PEBBLE's unsupervised phase after the random frames: learn from a state-entropy bonus
                           # for this many frames (0: none); then start_frame must be >= init_random_frames + this
   entropy_k: 5            # the bonus is the distance to the k-th nearest stored observation (PEBBLE: 5)
+  human:                  # teacher=human: a person labels each session in the browser while training waits (pipeline/labelling)
+    host: 127.0.0.1       # address of the labelling page (127.0.0.1: this machine only)
+    port: 8765            # its port (0: any free port, printed at the start)
+    answers: null         # the answers file (JSON lines, appended); null: run_dir/answers.jsonl
+    timeout_s: 600        # how long training waits for one session's answers
+    on_timeout: skip      # unanswered queries then: skip (no label) | teacher (labelled by fallback_teacher)
+    fallback_teacher: oracle  # simulated teacher of on_timeout=teacher (a B-Pref preset)
+    width: 240            # clip frame width in pixels
+    height: 240           # clip frame height in pixels
+    camera: corner        # MuJoCo camera: corner, corner2, corner3, corner4, topview, behindGripper, gripperPOV
+    frame_stride: 2       # render every n-th step of a segment (frames are rendered from states stored in the buffer)
+    fps: 10               # playback frames per second on the page
+    render_ahead: 10      # queries whose clips are rendered ahead of the person (one session's worth)
 
 logger:
   backend: csv            # csv (run_dir/logs/scalars/<metric>.csv: frames,value) | tensorboard

@@ -11,6 +11,10 @@ and :func:`make_batched_env` wrap it for TorchRL with the fixes Meta-World needs
   reads it, and the goal variation index, with float32 / int64 specs;
 - episodes end only by truncation at ``max_episode_steps``: ``truncated`` is set,
   ``terminated`` never is, so value targets must bootstrap at the end of an episode.
+
+With ``record_state=True`` every step also carries ``mujoco_state``, what a frame of that
+step is rendered from (:func:`mujoco_state`), so segments of live rollouts can be shown
+to a person later (:mod:`pipeline.labelling.live`); off by default, normal runs pay nothing.
 """
 from __future__ import annotations
 
@@ -44,8 +48,12 @@ __all__ = [
     "OBS_DIM",
     "ACTION_DIM",
     "GOAL_SLICE",
+    "MUJOCO_STATE_KEY",
     "check_task",
     "GoalVariation",
+    "RecordMujocoState",
+    "mujoco_state",
+    "set_mujoco_state",
     "MetaWorldInfoReader",
     "make_gym_env",
     "make_env",
@@ -58,6 +66,10 @@ NUM_GOALS = 50  # goal variations per task in MT1
 MAX_EPISODE_STEPS = 500
 OBS_DIM, ACTION_DIM = 39, 4
 GOAL_SLICE = slice(36, 39)
+MUJOCO_STATE_KEY = "mujoco_state"
+#: what a frame depends on: joint positions and velocities, the hand's mocap target, and the
+#: body and site positions Meta-World moves at every reset (objects, goal markers).
+_DATA_FIELDS, _MODEL_FIELDS = ("qpos", "qvel", "mocap_pos", "mocap_quat"), ("body_pos", "site_pos")
 
 
 def check_task(task: str) -> str:
@@ -117,6 +129,46 @@ class GoalVariation(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+def mujoco_state(env: gym.Env) -> np.ndarray:
+    """float64 ``[D]``: qpos, qvel, mocap pose, body and site positions of ``env``'s MuJoCo model and data.
+
+    Checked by rendering: :func:`set_mujoco_state` on another env of the task gives the same
+    frame (tests/test_labelling_online.py).
+    """
+    base = env.unwrapped
+    return np.concatenate([getattr(base.data, name).ravel() for name in _DATA_FIELDS]
+                          + [getattr(base.model, name).ravel() for name in _MODEL_FIELDS])
+
+
+def set_mujoco_state(env: gym.Env, state: np.ndarray) -> None:
+    """Put ``env`` (the same task) in the state :func:`mujoco_state` read, with derived quantities recomputed."""
+    import mujoco
+
+    base, offset = env.unwrapped, 0
+    fields = [getattr(base.data, name) for name in _DATA_FIELDS] + [getattr(base.model, name) for name in _MODEL_FIELDS]
+    size = sum(field.size for field in fields)
+    if state.shape != (size,):
+        raise ValueError(f"a MuJoCo state of {base.__class__.__name__} has {size} values, got shape {tuple(state.shape)}")
+    for field in fields:
+        field.flat[:] = state[offset: offset + field.size]
+        offset += field.size
+    mujoco.mj_forward(base.model, base.data)
+
+
+class RecordMujocoState(gym.Wrapper):
+    """Writes :func:`mujoco_state` into ``info["mujoco_state"]`` at reset and after every step."""
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        info[MUJOCO_STATE_KEY] = mujoco_state(self.env)
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info[MUJOCO_STATE_KEY] = mujoco_state(self.env)
+        return obs, reward, terminated, truncated, info
+
+
 @functools.lru_cache(maxsize=64)
 def _goal_variations(task: str, seed: int) -> tuple:
     """MT1's 50 goal variations of ``task`` for ``seed`` (cached: building them takes ~0.8 s)."""
@@ -129,8 +181,9 @@ def make_gym_env(
     goal_index: int | None = None,
     max_episode_steps: int = MAX_EPISODE_STEPS,
     render_mode: str | None = None,
+    record_state: bool = False,
 ) -> gym.Env:
-    """A plain gymnasium env for one Meta-World task: ``TimeLimit`` and :class:`GoalVariation`.
+    """A plain gymnasium env for one Meta-World task: ``TimeLimit``, :class:`GoalVariation` (and :class:`RecordMujocoState`).
 
     ``seed`` picks the 50 goal variations (as ``metaworld.MT1(task, seed)`` does) and seeds
     the env; the same seed gives the same goals and the same first observation.
@@ -140,6 +193,8 @@ def make_gym_env(
     env.seed(seed)
     env = gym.wrappers.TimeLimit(env, max_episode_steps)
     env = GoalVariation(env, _goal_variations(task, seed), goal_index)
+    if record_state:
+        env = RecordMujocoState(env)
     env.reset(seed=seed)
     return env
 
@@ -148,24 +203,27 @@ class MetaWorldInfoReader(BaseInfoDictReader):
     """Reads ``success`` (float32) and ``goal_index`` (int64) from Meta-World's info dict.
 
     Works for a single env (Python floats) and a vector env (arrays); missing values
-    (Meta-World's reset info has no ``success``) read as zeros.
+    (Meta-World's reset info has no ``success``) read as zeros. ``state_size > 0`` also reads
+    :class:`RecordMujocoState`'s ``mujoco_state`` (float32 ``[state_size]``).
     """
 
-    def __init__(self, batch_size: Sequence[int] = ()):
+    def __init__(self, batch_size: Sequence[int] = (), state_size: int = 0):
         self.batch_size = torch.Size(batch_size)
+        self.keys = {"success": (torch.float32, 1), "goal_index": (torch.int64, 1)}
+        if state_size:
+            self.keys[MUJOCO_STATE_KEY] = (torch.float32, state_size)
         self._info_spec = Composite(
-            success=Unbounded((*self.batch_size, 1), dtype=torch.float32),
-            goal_index=Unbounded((*self.batch_size, 1), dtype=torch.int64),
+            {key: Unbounded((*self.batch_size, size), dtype=dtype) for key, (dtype, size) in self.keys.items()},
             shape=self.batch_size,
         )
 
     def __call__(self, info_dict: dict[str, Any], tensordict: TensorDictBase) -> TensorDictBase:
-        for key, dtype in (("success", torch.float32), ("goal_index", torch.int64)):
+        for key, (dtype, size) in self.keys.items():
             value = info_dict.get(key)
             if value is None:
-                tensor = torch.zeros((*self.batch_size, 1), dtype=dtype)
+                tensor = torch.zeros((*self.batch_size, size), dtype=dtype)
             else:
-                tensor = torch.as_tensor(np.asarray(value), dtype=dtype).reshape(*self.batch_size, 1)
+                tensor = torch.as_tensor(np.asarray(value), dtype=dtype).reshape(*self.batch_size, size)
             tensordict.set(key, tensor)
         return tensordict
 
@@ -183,9 +241,9 @@ def _observation_bounds(gym_env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
-def _wrap(gym_env: gym.Env, batch_size: Sequence[int], bounds_from: gym.Env) -> GymWrapper:
+def _wrap(gym_env: gym.Env, batch_size: Sequence[int], bounds_from: gym.Env, record_state: bool = False) -> GymWrapper:
     env = GymWrapper(gym_env)
-    env.set_info_dict_reader(MetaWorldInfoReader(batch_size))
+    env.set_info_dict_reader(MetaWorldInfoReader(batch_size, mujoco_state(bounds_from).size if record_state else 0))
     low, high = _observation_bounds(bounds_from)
     shape = (*batch_size, OBS_DIM)
     spec = env.observation_spec.clone()
@@ -215,8 +273,9 @@ def make_env(
     goal_index: int | None = None,
     max_episode_steps: int = MAX_EPISODE_STEPS,
     render_mode: str | None = None,
+    record_state: bool = False,
 ) -> TransformedEnv:
-    """One Meta-World task as a TorchRL env that passes ``check_env_specs``.
+    """One Meta-World task as a TorchRL env that passes ``check_env_specs`` (``record_state``: with ``mujoco_state``).
 
     Examples:
         >>> env = make_env("drawer-open-v3", seed=0)
@@ -224,18 +283,19 @@ def make_env(
         >>> td["observation"].dtype, td["next", "success"].shape, td["next", "step_count"][-1].item()
         (torch.float32, torch.Size([3, 1]), 3)
     """
-    gym_env = make_gym_env(task, seed, goal_index, max_episode_steps, render_mode)
-    env = TransformedEnv(_wrap(gym_env, (), gym_env), _standard_transforms())
+    gym_env = make_gym_env(task, seed, goal_index, max_episode_steps, render_mode, record_state)
+    env = TransformedEnv(_wrap(gym_env, (), gym_env, record_state), _standard_transforms())
     env.set_seed(seed)
     return env
 
 
-def _vector_env(task: str, num_envs: int, seed: int, goal_index: int | None, max_episode_steps: int) -> GymWrapper:
+def _vector_env(task: str, num_envs: int, seed: int, goal_index: int | None, max_episode_steps: int,
+                record_state: bool = False) -> GymWrapper:
     # All sub-envs share the goal variations of ``seed``; the vector env's reset(seed)
     # seeds sub-env i with seed + i, so each draws its own sequence of goals.
-    fns = [lambda: make_gym_env(task, seed, goal_index, max_episode_steps)] * num_envs
+    fns = [lambda: make_gym_env(task, seed, goal_index, max_episode_steps, record_state=record_state)] * num_envs
     vector = gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED)
-    return _wrap(vector, (num_envs,), vector.envs[0])
+    return _wrap(vector, (num_envs,), vector.envs[0], record_state)
 
 
 def make_batched_env(
@@ -245,6 +305,7 @@ def make_batched_env(
     goal_index: int | None = None,
     num_workers: int = 1,
     max_episode_steps: int = MAX_EPISODE_STEPS,
+    record_state: bool = False,
 ) -> TransformedEnv:
     """``num_envs`` copies of a task stepped as one batch; ``num_workers > 1`` spreads them over processes.
 
@@ -261,11 +322,11 @@ def make_batched_env(
         raise ValueError(f"num_workers must be >= 1 and divide num_envs={num_envs}, got {num_workers}")
     per_worker = num_envs // num_workers
     if num_workers == 1:
-        base = _vector_env(task, num_envs, seed, goal_index, max_episode_steps)
+        base = _vector_env(task, num_envs, seed, goal_index, max_episode_steps, record_state)
     else:
         base = ParallelEnv(
             num_workers,
-            functools.partial(_vector_env, task, per_worker, seed, goal_index, max_episode_steps),
+            functools.partial(_vector_env, task, per_worker, seed, goal_index, max_episode_steps, record_state),
             mp_start_method="spawn",
         )
     env = TransformedEnv(base, _standard_transforms())

@@ -137,7 +137,7 @@ def narrow_reward_model(tmp_path_factory) -> Path:
         (["learner=sac", "reward.kind=preference"], "needs reward.preference.path (a saved reward ensemble) or feedback.budget > 0"),
         (["+experiment=sac_pebble", "feedback.budget=5"], "feedback.budget=5 is below one session of feedback.queries_per_session=10"),
         (["+experiment=sac_pebble", "feedback.teacher=null"], "feedback.teacher must name a simulated teacher (oracle, noisy"),
-        (["+experiment=sac_pebble", "feedback.teacher=human"], "got 'human'"),
+        (["+experiment=sac_pebble", "feedback.teacher=humans"], "got 'humans'"),
         (["+experiment=sac_pebble", "feedback.update=adapt"], "feedback.update=adapt adapts a meta-init: set reward.preference.path"),
         (["learner=sac", "feedback.budget=10"], "feedback.budget=10 needs reward.kind=preference"),
         (["reward.kind=preference"], "reward.kind=preference is SAC's"),

@@ -15,8 +15,8 @@ deviation above ``tolerance`` raises (another MuJoCo build, or an episode this s
 record), so a person never judges a clip of something else. Limits: a segment starting at
 step ``s`` costs ``s`` extra physics steps (~3000 steps/s, small next to rendering at ~7
 frames/s at 240x240 on one CPU core); only sets built by ``rewardpipe dataset`` can be
-replayed; segments of live rollouts need a renderer of their own (any object with
-:meth:`ReplayRenderer.render_segment`'s signature).
+replayed; segments of live rollouts are rendered from their recorded MuJoCo states
+(:mod:`pipeline.labelling.live`, with this module's :func:`offscreen_env` and :func:`render_frame`).
 
 The renderer owns MuJoCo GL contexts and makes one current for each frame: call it from one
 thread at a time (the labelling server's render worker).
@@ -35,7 +35,7 @@ from pipeline.data.episodes import read_metadata
 from pipeline.data.preference_sets import goal_shard_path, load_task_episodes
 from pipeline.envs import make_gym_env
 
-__all__ = ["RenderSettings", "ReplayRenderer", "encode_strip"]
+__all__ = ["RenderSettings", "ReplayRenderer", "encode_strip", "offscreen_env", "render_frame"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +57,25 @@ class RenderSettings:
     def num_frames(self, segment_length: int) -> int:
         """Frames of a clip of ``segment_length`` steps."""
         return len(range(0, segment_length, self.frame_stride))
+
+
+def offscreen_env(task: str, settings: RenderSettings, seed: int = 0, goal: int | None = None,
+                  max_episode_steps: int = 500):
+    """:func:`~pipeline.envs.make_gym_env` rendering ``settings``' camera off-screen at ``settings``' size."""
+    from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
+
+    env = make_gym_env(task, seed, goal, max_episode_steps, render_mode="rgb_array")
+    base = env.unwrapped
+    if settings.camera not in [base.model.camera(i).name for i in range(base.model.ncam)]:
+        raise ValueError(f"camera {settings.camera!r} is not a camera of {task}")
+    base.mujoco_renderer = MujocoRenderer(base.model, base.data, None, settings.width, settings.height,
+                                          camera_name=settings.camera)
+    return env
+
+
+def render_frame(env) -> np.ndarray:
+    """uint8 ``[H, W, 3]``: the env's current frame, top row first (MuJoCo's offscreen buffer is bottom-up)."""
+    return np.flipud(env.render())
 
 
 class ReplayRenderer:
@@ -82,16 +101,8 @@ class ReplayRenderer:
 
     def _env(self, goal: int):
         if goal not in self._envs:
-            from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
-
             metadata = self._metadata[goal] = read_metadata(goal_shard_path(self.root, self.split, self.task, goal))
-            env = make_gym_env(self.task, metadata["seed"], goal, metadata["max_episode_steps"], render_mode="rgb_array")
-            base = env.unwrapped
-            if self.settings.camera not in [base.model.camera(i).name for i in range(base.model.ncam)]:
-                raise ValueError(f"camera {self.settings.camera!r} is not a camera of {self.task}")
-            base.mujoco_renderer = MujocoRenderer(base.model, base.data, None, self.settings.width, self.settings.height,
-                                                  camera_name=self.settings.camera)
-            self._envs[goal] = env
+            self._envs[goal] = offscreen_env(self.task, self.settings, metadata["seed"], goal, metadata["max_episode_steps"])
         return self._envs[goal]
 
     def _reset_seed(self, goal: int, episode: int) -> int:
@@ -122,7 +133,7 @@ class ReplayRenderer:
                 raise ValueError(f"replay of {self.task} episode {episode_index} departs from the stored observations by "
                                  f"{deviation:.2g} > tolerance {self.tolerance:g} at step {step}")
             if step >= start and (step - start) % self.settings.frame_stride == 0:
-                frames.append(np.flipud(env.render()))  # MuJoCo's offscreen buffer is bottom-up
+                frames.append(render_frame(env))
             if step + 1 < start + length:
                 observation, *_ = env.step(actions[step])
         return np.stack(frames)

@@ -9,11 +9,18 @@ log. Default session names are unique per labeler (``<name>-<start time>-NNNN``)
 passes the ``session`` of an earlier call (e.g. the same feedback round after a resumed run)
 reuses what was already answered, and must then ask about the same pairs (else a one-line
 ``ValueError``).
+
+Side bias: with ``side_seed``, each query shows its segment 0 on the left or the right by a
+coin drawn from ``(side_seed, session name)`` (the same session gets the same sides after a
+restart); the published table and the answer log hold the pair as shown, and the labels
+returned are mapped back to the caller's order.
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import time
+import zlib
 
 import torch
 
@@ -36,10 +43,12 @@ class HumanLabeler:
         on_timeout (str): ``skip`` or ``teacher`` (see the module docstring).
         teacher (Teacher, optional): the fallback of ``on_timeout="teacher"``.
         name (str, optional): prefix of the session names, ``<name>-<start time>-0000``, ``-0001``, ...
+        side_seed (int, optional): shows segment 0 left or right at random (see the module docstring);
+            ``None``: always left.
     """
 
     def __init__(self, server: LabelServer, renderer: SegmentRenderer, timeout_s: float, on_timeout: str = "skip",
-                 teacher: Teacher | None = None, name: str = "online"):
+                 teacher: Teacher | None = None, name: str = "online", side_seed: int | None = None):
         if on_timeout not in ON_TIMEOUT:
             raise ValueError(f"on_timeout must be one of {', '.join(ON_TIMEOUT)}, got {on_timeout!r}")
         if on_timeout == "teacher" and teacher is None:
@@ -47,7 +56,7 @@ class HumanLabeler:
         if not timeout_s > 0:
             raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
         self.server, self.renderer, self.timeout_s = server, renderer, timeout_s
-        self.on_timeout, self.teacher, self.name = on_timeout, teacher, name
+        self.on_timeout, self.teacher, self.name, self.side_seed = on_timeout, teacher, name, side_seed
         self._count, self._started = itertools.count(), time.strftime("%Y%m%d-%H%M%S")
 
     def label(
@@ -68,12 +77,17 @@ class HumanLabeler:
             session (str, optional): the session's name. Defaults to the next ``<name>-<start time>-NNNN``.
 
         Returns:
-            ``labels`` (float32 ``[P]``, 1: segment 0 / left preferred, 0.5 equal) and ``keep``
+            ``labels`` (float32 ``[P]``, 1: segment 0 preferred, 0.5 equal) and ``keep``
             (bool ``[P]``, False for skipped queries and, with ``on_timeout="skip"``, unanswered ones).
         """
         if rewards_pair.shape[0] != len(queries):
             raise ValueError(f"rewards_pair holds {rewards_pair.shape[0]} pairs, queries {len(queries)}")
         name = session or f"{self.name}-{self._started}-{next(self._count):04d}"
+        swapped = self.swapped(name, len(queries))
+        shown = queries.rows.clone()
+        for key in ("episode_index", "start"):
+            shown[key] = torch.where(swapped[:, None], shown[key].flip(-1), shown[key])
+        queries = dataclasses.replace(queries, rows=shown)
         self.server.publish(Session(name, queries, self.renderer))
         try:
             self.server.wait(name, self.timeout_s)
@@ -81,9 +95,17 @@ class HumanLabeler:
             self.server.withdraw(name)
         answered, keep = apply_answers(queries, list(self.server.log.answers(name).values()))
         labels = torch.nan_to_num(answered.rows["label"], nan=0.5)
+        labels = torch.where(swapped, 1.0 - labels, labels)  # "left" of a swapped query preferred segment 1
         unanswered = ~torch.tensor([int(q) in self.server.log.answers(name) for q in queries.rows["query_id"]])
         if self.on_timeout == "teacher" and unanswered.any():
             fallback, fallback_keep = self.teacher.label(rewards_pair, generator, return_scale)
             labels = torch.where(unanswered, fallback, labels)
             keep = torch.where(unanswered, fallback_keep, keep)
         return labels, keep
+
+    def swapped(self, session: str, num_queries: int) -> torch.Tensor:
+        """bool ``[num_queries]``: the queries of ``session`` shown with segment 0 on the right."""
+        if self.side_seed is None:
+            return torch.zeros(num_queries, dtype=torch.bool)
+        generator = torch.Generator().manual_seed(self.side_seed * 2**32 + zlib.crc32(session.encode()))
+        return torch.rand(num_queries, generator=generator) < 0.5

@@ -10,7 +10,11 @@ runs one feedback session:
 2. the ``queries_per_session`` most informative of them by ``method`` (uniform,
    disagreement or entropy: :func:`~pipeline.meta.queries.select_queries`);
 3. labels from the labeler on the env's true rewards of both segments (a simulated
-   :class:`~pipeline.preferences.Teacher`, or anything with its ``label`` method);
+   :class:`~pipeline.preferences.Teacher`, or anything with its ``label`` method), or, with
+   ``live`` segments, from a person (:class:`~pipeline.labelling.HumanLabeler`): the pairs
+   become a session of the labelling page, rendered from their recorded MuJoCo states
+   (:mod:`pipeline.labelling.live`) ahead of the person, and the hook waits for the answers
+   (``feedback.human``: timeout, then skip or a fallback teacher);
 4. a reward update on every label so far: ``adapt`` (few-shot) re-adapts the meta-init
    with the report's SGD steps (:func:`~pipeline.meta.adapt`), ``train`` (PEBBLE) runs
    Adam epochs of the Bradley-Terry loss on the live model;
@@ -34,11 +38,12 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import ReplayBuffer
 from torchrl.trainers import Trainer, TrainerHookBase
 
+from pipeline.envs import MUJOCO_STATE_KEY
 from pipeline.meta.algorithms import adapt
 from pipeline.meta.queries import QUERY_METHODS, select_queries
 from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model, fit_epoch
 
-__all__ = ["EpisodeIndex", "FeedbackHook", "StateEntropyReward", "UPDATE_RULES", "segment_starts_in", "relabel_buffer"]
+__all__ = ["EpisodeIndex", "FeedbackHook", "human_labeler", "StateEntropyReward", "UPDATE_RULES", "segment_starts_in", "relabel_buffer"]
 
 #: ``adapt``: the report's few-shot SGD steps from the meta-init; ``train``: PEBBLE's Adam epochs.
 UPDATE_RULES = ("adapt", "train")
@@ -161,6 +166,23 @@ class StateEntropyReward(TrainerHookBase):
         trainer.register_module(name, self)
 
 
+def human_labeler(cfg):
+    """``(HumanLabeler, LiveSegments)`` of ``cfg.feedback.human``: the labelling page, started, its URL printed."""
+    from pipeline.labelling import AnswerLog, HumanLabeler, LabelServer, RenderSettings
+    from pipeline.labelling.live import LiveSegments, StateRenderer
+    from pipeline.preferences import make_teacher
+
+    human = cfg.feedback.human
+    live = LiveSegments(StateRenderer(cfg.env.task, RenderSettings(human.width, human.height, human.camera,
+                                                                   human.frame_stride)))
+    log = AnswerLog(human.answers or f"{cfg.run_dir}/answers.jsonl")
+    server = LabelServer(log, human.host, human.port, human.fps, human.render_ahead).start()
+    print(f"feedback sessions of {cfg.env.task} are labelled at {server.url} (answers: {log.path}); training waits "
+          f"up to {human.timeout_s:g} s per session (then on_timeout={human.on_timeout})", flush=True)
+    fallback = make_teacher(human.fallback_teacher) if human.on_timeout == "teacher" else None
+    return HumanLabeler(server, live, human.timeout_s, human.on_timeout, fallback, side_seed=cfg.seed), live
+
+
 class FeedbackHook(TrainerHookBase):
     """One feedback session every ``every_frames`` frames from ``start_frame`` on, until ``budget`` queries.
 
@@ -183,6 +205,8 @@ class FeedbackHook(TrainerHookBase):
         adapt_steps, adapt_lr: the ``adapt`` rule's SGD steps and step size.
         epochs, batch_size, lr: the ``train`` rule's Adam epochs, pairs per step, step size.
         seed (int): seeds candidates, uniform selection, noisy teachers and minibatches.
+        live (LiveSegments, optional): for a labeler that shows the segments (``label(..., queries=)``,
+            :class:`~pipeline.labelling.HumanLabeler`); the buffer must then hold ``mujoco_state``.
     """
 
     def __init__(
@@ -206,6 +230,7 @@ class FeedbackHook(TrainerHookBase):
         batch_size: int = 128,
         lr: float = 3e-4,
         seed: int = 0,
+        live=None,
     ):
         if update not in UPDATE_RULES:
             raise ValueError(f"update must be one of {', '.join(UPDATE_RULES)}, got {update!r}")
@@ -219,7 +244,7 @@ class FeedbackHook(TrainerHookBase):
             raise ValueError(f"num_candidates={num_candidates} must be >= queries_per_session={queries_per_session}")
         if not callable(getattr(labeler, "label", None)):
             raise ValueError(f"the labeler must have a label(rewards_pair) method, got {type(labeler).__name__}")
-        self.buffer, self.reward, self.labeler = buffer, reward, labeler
+        self.buffer, self.reward, self.labeler, self.live = buffer, reward, labeler, live
         self.model = reward.reward_model
         self.init_model = copy.deepcopy(self.model) if update == "adapt" else None  # the meta-init, kept fixed
         self.update, self.method = update, method
@@ -246,8 +271,9 @@ class FeedbackHook(TrainerHookBase):
         from pipeline.preferences import make_teacher
 
         fb = cfg.feedback
+        labeler, live = (human_labeler(cfg) if fb.teacher == "human" else (make_teacher(fb.teacher), None))
         return cls(
-            buffer, reward, make_teacher(fb.teacher), update=fb.update, every_frames=fb.every_frames,
+            buffer, reward, labeler, live=live, update=fb.update, every_frames=fb.every_frames,
             start_frame=fb.start_frame, queries_per_session=fb.queries_per_session, budget=fb.budget,
             method=fb.method, segment_length=fb.segment_length, num_candidates=fb.num_candidates,
             recent_frames=fb.recent_frames, adapt_steps=fb.adapt_steps, adapt_lr=fb.adapt_lr, epochs=fb.epochs,
@@ -269,7 +295,8 @@ class FeedbackHook(TrainerHookBase):
             return None
         picks = torch.randint(len(runs), (self.num_candidates, 2), generator=self.generator)
         segments = self.buffer.storage.get(rows[runs[picks]].reshape(-1))
-        segments = segments.select("observation", "action", ("next", "env_reward"))
+        shown = ("episode", "step_count", MUJOCO_STATE_KEY) if self.live is not None else ()
+        segments = segments.select("observation", "action", ("next", "env_reward"), *shown)
         segments = segments.reshape(self.num_candidates, 2, self.segment_length)
         segments.batch_size = [self.num_candidates]  # pairs, as BradleyTerryLoss reads them
         return segments
@@ -277,7 +304,9 @@ class FeedbackHook(TrainerHookBase):
     def ask(self, segments: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """The labeler's ``(labels, keep)`` for ``[P]`` pairs: the one call a human labeler replaces."""
         rewards = segments.get(("next", "env_reward")).squeeze(-1)  # [P, 2, k]
-        return self.labeler.label(rewards, generator=self.generator)
+        if self.live is None:
+            return self.labeler.label(rewards, generator=self.generator)
+        return self.labeler.label(rewards, generator=self.generator, queries=self.live.queries(segments))
 
     def update_reward(self) -> None:
         """Fit the live model to every label so far (``adapt``: from the meta-init; ``train``: Adam epochs)."""

@@ -47,14 +47,14 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl.record.loggers import CSVLogger, TensorboardLogger
 from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
-from pipeline.envs import make_batched_env
+from pipeline.envs import MUJOCO_STATE_KEY, make_batched_env
 from pipeline.rl.feedback import EpisodeIndex, FeedbackHook, StateEntropyReward
 from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, ReplayBufferHook, resume
 from pipeline.rl.models import ACTIVATIONS
 from pipeline.rl.ppo import EVAL_SEED_OFFSET, _claim_run_dir
 from pipeline.rl.rewards import make_reward_transform
 
-__all__ = ["make_sac_env", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "BUFFER_KEYS", "SafeReplayBuffer"]
+__all__ = ["records_state", "make_sac_env", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "BUFFER_KEYS", "SafeReplayBuffer"]
 
 #: what the buffer stores: the loss's inputs, the env's reward, and what segments need
 #: (``episode`` and ``step_count``, so a segment never crosses an episode boundary).
@@ -80,10 +80,16 @@ class SafeReplayBuffer(TensorDictReplayBuffer):
         return None
 
 
+def records_state(cfg) -> bool:
+    """Whether the run stores ``mujoco_state`` per transition: only a person's feedback needs to render segments."""
+    return bool(cfg.feedback.budget) and cfg.feedback.teacher == "human"
+
+
 def make_sac_env(cfg, num_envs: int, seed: int, *, evaluation: bool = False) -> TransformedEnv:
     """The batched task with the run's reward (the env's when ``evaluation``); actions are in ``[-1, 1]`` already."""
     env = make_batched_env(
-        cfg.env.task, num_envs, seed, num_workers=cfg.env.num_workers, max_episode_steps=cfg.env.max_episode_steps
+        cfg.env.task, num_envs, seed, num_workers=cfg.env.num_workers, max_episode_steps=cfg.env.max_episode_steps,
+        record_state=records_state(cfg) and not evaluation,
     )
     reward = None if evaluation else make_reward_transform(cfg.reward, task=cfg.env.task, seed=seed)
     if reward is not None:
@@ -213,6 +219,7 @@ def make_sac_trainer(cfg) -> Trainer:
     # batch_process: number the episodes, then store the batch; every step samples a minibatch
     EpisodeIndex(cfg.env.num_envs).register(trainer)
     keys = [key for key in BUFFER_KEYS if cfg.reward.kind != "env" or key != ("next", "env_reward")]  # env: no copy
+    keys += [MUJOCO_STATE_KEY] if records_state(cfg) else []  # what a person's clips are rendered from
     ReplayBufferHook(buffer, keys=keys).register(trainer)
     trainer.register_op("post_optim", target_updater.step)  # after every update, as PEBBLE
     if cfg.feedback.unsupervised_frames:  # PEBBLE's state-entropy phase after the random frames
