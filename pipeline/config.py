@@ -385,6 +385,24 @@ class SACRewardConfig:
 
 
 @dataclass
+class HumanFeedbackConfig:
+    """``feedback.human`` of :class:`TrainSACConfig`: the labelling page of ``feedback.teacher=human``."""
+
+    host: str = MISSING
+    port: int = MISSING
+    answers: Optional[str] = None
+    timeout_s: float = MISSING
+    on_timeout: str = MISSING
+    fallback_teacher: Optional[str] = None
+    width: int = MISSING
+    height: int = MISSING
+    camera: str = MISSING
+    frame_stride: int = MISSING
+    fps: float = MISSING
+    render_ahead: int = MISSING
+
+
+@dataclass
 class FeedbackConfig:
     """``feedback`` section of :class:`TrainSACConfig` (pipeline/rl/feedback.py)."""
 
@@ -405,6 +423,7 @@ class FeedbackConfig:
     lr: float = MISSING
     unsupervised_frames: int = MISSING
     entropy_k: int = MISSING
+    human: HumanFeedbackConfig = field(default_factory=HumanFeedbackConfig)
 
 
 @dataclass
@@ -523,9 +542,30 @@ class TrainSACConfig:
             if fb.budget < fb.queries_per_session:
                 raise ValueError(f"feedback.budget={fb.budget} is below one session of "
                                  f"feedback.queries_per_session={fb.queries_per_session}")
-            if fb.teacher not in TEACHER_PRESETS:
-                raise ValueError(f"feedback.teacher must name a simulated teacher ({', '.join(TEACHER_PRESETS)}), "
-                                 f"got {fb.teacher!r}")
+            if fb.teacher != "human" and fb.teacher not in TEACHER_PRESETS:
+                raise ValueError(f"feedback.teacher must name a simulated teacher ({', '.join(TEACHER_PRESETS)}) "
+                                 f"or be human (a person in the browser), got {fb.teacher!r}")
+            if fb.teacher == "human":
+                from pipeline.labelling.clips import RenderSettings
+                from pipeline.labelling.session import ON_TIMEOUT
+
+                human = fb.human
+                if human.port is None or not 0 <= human.port <= 65535:
+                    raise ValueError(f"feedback.human.port must be in [0, 65535] (0: any free port), got {human.port}")
+                if not human.timeout_s > 0:
+                    raise ValueError(f"feedback.human.timeout_s must be > 0, got {human.timeout_s}")
+                if human.on_timeout not in ON_TIMEOUT:
+                    raise ValueError(f"feedback.human.on_timeout must be one of {', '.join(ON_TIMEOUT)}, got {human.on_timeout!r}")
+                if human.on_timeout == "teacher" and human.fallback_teacher not in TEACHER_PRESETS:
+                    raise ValueError(f"feedback.human.on_timeout=teacher needs feedback.human.fallback_teacher, a simulated "
+                                     f"teacher ({', '.join(TEACHER_PRESETS)}), got {human.fallback_teacher!r}")
+                try:
+                    RenderSettings(human.width, human.height, human.camera, human.frame_stride)
+                except ValueError as error:
+                    raise ValueError(f"feedback.human.{error}") from None
+                _at_least("feedback.human.render_ahead", human.render_ahead, 1)
+                if not human.fps > 0:
+                    raise ValueError(f"feedback.human.fps must be > 0, got {human.fps}")
             if fb.update == "adapt" and not pref.path:
                 raise ValueError("feedback.update=adapt adapts a meta-init: set reward.preference.path to a "
                                  "reward_ensemble.safetensors from rewardpipe pretrain (or use feedback.update=train)")
