@@ -36,10 +36,11 @@ valid_adapt_steps: 10     # full-batch SGD steps of adapt() at inner_lr (or the 
 heldout_episode_fraction: 0.2   # share of each valid task's episodes held out, drawn with seed
 
 # --- checkpoint, logs ---
-checkpoint_every: 50      # outer steps between checkpoints (model, outer optimiser, step, sampler state)
+checkpoint_every: 50      # outer steps between checkpoints (torchrl.checkpoint in out/checkpoints: learner, optimiser, sampler, logs)
 seed: 0                   # seeds the pairs, the teacher's draws, the weights and the per-step task and pair draws
-out: runs/pretrain/${algorithm}/steps${inner_steps}-seed${seed}   # checkpoints, query tables, log.csv, valid.csv
-progress: true            # progress bar of outer steps
+out: runs/pretrain/${algorithm}/steps${inner_steps}-seed${seed}   # checkpoints/, logs/ (CSVLogger), query tables, log.csv, valid.csv
+progress: true            # the Trainer's progress bar of outer steps (train and val post-adaptation accuracy)
+num_threads: 1            # torch CPU threads (1: one core per run; sweeps run side by side)
 
 hydra:
   job:

@@ -215,8 +215,11 @@ def _check_keys_exist(command: str, overrides: Sequence[str], base: DictConfig) 
 
 def _first_line(error: BaseException) -> str:
     cause = error.__cause__ or error
-    message = str(cause).strip().splitlines()
-    return message[0] if message else type(cause).__name__
+    message = [line.strip() for line in str(cause).strip().splitlines()]
+    if not message:
+        return type(cause).__name__
+    # Hydra's composition errors say where on the first line and what on the second
+    return f"{message[0]} {message[1]}" if message[0].endswith(":") and len(message) > 1 else message[0]
 
 
 def check_command_line(command: str, overrides: Sequence[str]) -> list:

@@ -1,5 +1,6 @@
 """Query selection on a hand-set ensemble, and rewardpipe adapt: files, counts, seeding, prior modes, errors before work."""
 import json
+import shutil
 
 import pytest
 import torch
@@ -188,3 +189,17 @@ def test_adapt_command(dataset_root, tmp_path, monkeypatch, capsys):
     assert main(args) == 0
     assert "on 6 disagreement queries and 4 prior pairs (reweighted) for 3 SGD steps: held-out accuracy" in capsys.readouterr().out
     assert json.loads((out / "result.json").read_text())["prior"] == "reweighted"
+
+
+@pytest.mark.parametrize("prior, split", [("none", "valid"), ("mixed", "valid_prior")])
+def test_a_task_whose_data_is_not_built_yet_is_a_one_line_error(prior, split, dataset_root, tmp_path, monkeypatch, capsys):
+    root = tmp_path / "partial"
+    shutil.copytree(dataset_root, root)
+    (root / split / TASK / "goal_00" / "metadata.json").unlink()  # as while `rewardpipe dataset` is still building it
+    monkeypatch.chdir(tmp_path)
+    assert main(["adapt", f"dataset_root={root}", f"segment_length={K}", "num_candidates=30", "num_queries=6",
+                 "hidden_dim=8", f"prior={prior}"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(
+        f"rewardpipe adapt: error: preference set {root} has no complete {split} data for {TASK} yet")
+    assert not (tmp_path / "runs").exists()  # no work started

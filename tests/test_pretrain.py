@@ -8,6 +8,7 @@ import sys
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.trainers import Trainer
 
 import pipeline.meta.pretrain as pretrain_module
 from pipeline.cli import main
@@ -38,7 +39,7 @@ def _config(dataset_root, out, **overrides):
                   inner_lr=0.05, inner_steps=1, outer_lr=1e-2, inner_optimizer="sgd", learn_inner_lr=False,
                   tasks_per_step=2, outer_steps=6, valid_every=3, valid_adapt_pairs=8, valid_heldout_pairs=32,
                   valid_adapt_steps=3, heldout_episode_fraction=0.34, checkpoint_every=2, seed=0, out=str(out),
-                  progress=False)
+                  progress=False, num_threads=1)
     values.update(overrides)
     return PretrainConfig(**values)
 
@@ -107,20 +108,23 @@ def test_meta_batches_are_distinct_tasks_with_disjoint_support_and_query(dataset
                                        {"algorithm": "reptile", "inner_optimizer": "adam", "inner_steps": 2, "outer_lr": 0.5}])
 def test_resume_after_a_kill_equals_an_uninterrupted_run(overrides, dataset_root, tmp_path, monkeypatch):
     reference = pretrain_reward_model(_config(dataset_root, tmp_path / "reference", **overrides))
-    real_write_logs = pretrain_module._write_logs
+    real_save = Trainer._save_trainer
     calls = []
 
-    def write_logs_then_die(out, history, valid_history):
-        calls.append(len(history))
-        real_write_logs(out, history, valid_history)
+    def save_then_die(trainer):
+        calls.append(trainer.collected_frames)
+        real_save(trainer)
         if len(calls) == 2:
-            raise KeyboardInterrupt  # killed after step 4's checkpoint
+            raise KeyboardInterrupt  # killed right after step 4's checkpoint
 
-    monkeypatch.setattr(pretrain_module, "_write_logs", write_logs_then_die)
+    monkeypatch.setattr(Trainer, "_save_trainer", save_then_die)
     with pytest.raises(KeyboardInterrupt):
         pretrain_reward_model(_config(dataset_root, tmp_path / "killed", **overrides))
-    monkeypatch.setattr(pretrain_module, "_write_logs", real_write_logs)
+    monkeypatch.setattr(Trainer, "_save_trainer", real_save)
+    assert calls == [2, 4]
     assert len(_rows(tmp_path / "killed" / "log.csv")) == 4 and len(_rows(tmp_path / "killed" / "valid.csv")) == 1
+    # the Trainer's CSVLogger: one file per metric, one row per step
+    assert (tmp_path / "killed" / "logs" / "scalars" / "train" / "post_adaptation" / "accuracy.csv").read_text().count("\n") == 4
 
     resumed = pretrain_reward_model(_config(dataset_root, tmp_path / "killed", **overrides))
     for name, tensor in reference.learner.state_dict().items():
@@ -144,11 +148,11 @@ def test_resume_with_other_settings_or_architecture_is_refused(dataset_root, tmp
         pretrain_reward_model(_config(dataset_root, tmp_path / "run", outer_steps=1))
     other = tmp_path / "other"
     other.mkdir()
-    shutil.copy(tmp_path / "run" / "pretrain_state.pt", other / "pretrain_state.pt")
+    shutil.copytree(tmp_path / "run" / "checkpoints", other / "checkpoints")
     with pytest.raises(ValueError, match=r"holds a checkpoint of RewardArchitecture\(.*hidden_dim=8, num_members=2\), "
                                          r"this run builds RewardArchitecture\(.*hidden_dim=16"):
         pretrain_reward_model(_config(dataset_root, other, hidden_dim=16))
-    assert sorted(path.name for path in other.iterdir()) == ["pretrain_state.pt"]  # no work started
+    assert sorted(path.name for path in other.iterdir()) == ["checkpoints"]  # no work started
 
 
 def test_a_teacher_that_skips_too_many_pairs_is_refused(dataset_root, tmp_path, monkeypatch):
@@ -209,3 +213,16 @@ def test_pretrain_command(dataset_root, tmp_path):
     assert "valid post-adaptation accuracy" in result.stdout
     assert len(_rows(out / "log.csv")) == 4 and len(_rows(out / "valid.csv")) == 2
     assert RewardEnsemble.from_checkpoint(out / "reward_ensemble.safetensors").architecture.hidden_dim == 8
+
+
+def test_a_set_whose_train_data_is_not_built_yet_is_a_one_line_error(dataset_root, tmp_path, monkeypatch, capsys):
+    root = tmp_path / "partial"
+    shutil.copytree(dataset_root, root)
+    (root / "train" / "push-v3" / "goal_00" / "metadata.json").unlink()  # as while `rewardpipe dataset` is still building it
+    monkeypatch.chdir(tmp_path)
+    assert main(["pretrain", f"dataset_root={root}", f"segment_length={K}", "pairs_per_task=40", "support_pairs=8",
+                 "query_pairs=8", "tasks_per_step=2"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(
+        f"rewardpipe pretrain: error: preference set {root} has no complete train data for push-v3 yet")
+    assert not (tmp_path / "runs").exists()

@@ -36,7 +36,7 @@ from torch import nn
 
 from pipeline.rewards.bradley_terry import BradleyTerryLoss
 
-__all__ = ["META_ALGORITHMS", "MetaLearner", "adapt"]
+__all__ = ["META_ALGORITHMS", "MetaLearner", "adapt", "meta_batch"]
 
 META_ALGORITHMS = ("maml", "fomaml", "reptile", "iterated_maml")
 _SECOND_ORDER = ("maml", "iterated_maml")
@@ -132,31 +132,49 @@ class MetaLearner(nn.Module):
         else:
             self.outer_optimizer = torch.optim.Adam(params + list(self.inner_lrs), lr=outer_lr)
 
+    def forward(self, meta_batch: TensorDictBase) -> TensorDict:
+        """The meta-loss of a meta-batch (see :func:`meta_batch`), for an optimiser to step on.
+
+        Returns:
+            A TensorDict with ``loss_meta``, whose gradient w.r.t. the reward model's
+            parameters (and learned step sizes) is the algorithm's meta-gradient, and
+            ``pre_adaptation`` (query pairs at the current weights) and ``post_adaptation``
+            (query pairs after the inner steps), each the means over tasks of
+            ``loss_preference``, ``preference_nll`` and ``accuracy``. For the MAML family
+            ``loss_meta`` is the mean post-adaptation query loss; for Reptile it is
+            ``0.5 * ||psi - mean_i psi_i||^2``, whose gradient ``psi - mean_i psi_i`` stepped
+            by SGD at ``outer_lr`` is Reptile's update. One optimiser step on it is one meta-update,
+            so TorchRL's ``DefaultOptimizationStepper`` runs it with :attr:`outer_optimizer`.
+        """
+        support, query = meta_batch["support"], meta_batch["query"]
+        if support.batch_size[0] == 0:
+            raise ValueError("the meta-batch has no task; an outer step needs at least one (support, query) pair")
+        tasks = [(support[i], query[i]) for i in range(support.batch_size[0])]
+        loss, pre, post = self._reptile(tasks) if self.algorithm == "reptile" else self._maml(tasks)
+        return TensorDict({"loss_meta": loss, "pre_adaptation": _task_means(pre), "post_adaptation": _task_means(post)},
+                          batch_size=[])
+
     def outer_step(self, task_batches: Sequence[tuple[TensorDictBase, TensorDictBase]]) -> TensorDict:
         """One meta-update from a batch of tasks, each a ``(support, query)`` pair of TensorDicts.
 
         Returns:
-            A TensorDict with ``pre_adaptation`` (query pairs at the current weights) and
-            ``post_adaptation`` (query pairs after the inner steps), each the means over tasks
-            of ``loss_preference``, ``preference_nll`` and ``accuracy``.
+            :meth:`forward`'s ``pre_adaptation`` and ``post_adaptation`` metrics.
         """
         if len(task_batches) == 0:
             raise ValueError("task_batches is empty; outer_step needs at least one (support, query) pair")
         self.outer_optimizer.zero_grad()
-        if self.algorithm == "reptile":
-            pre, post = self._reptile(task_batches)
-        else:
-            pre, post = self._maml(task_batches)
+        out = self(meta_batch(task_batches))
+        out["loss_meta"].backward()
         self.outer_optimizer.step()
-        return TensorDict({"pre_adaptation": _task_means(pre), "post_adaptation": _task_means(post)}, batch_size=[])
+        return out.exclude("loss_meta")
 
-    def _maml(self, task_batches) -> tuple[list, list]:
+    def _maml(self, task_batches) -> tuple[torch.Tensor, list, list]:
         params = list(self.reward_model.parameters())
         second_order = self.algorithm in _SECOND_ORDER
         # One group per parameter so that learned step sizes can override each group's lr.
         inner_opt = torch.optim.SGD([{"params": [p]} for p in params], lr=self.inner_lr)
         override = {"lr": list(self.inner_lrs)} if len(self.inner_lrs) else None
-        pre, post = [], []
+        outer_loss, pre, post = 0.0, [], []
         for support, query in task_batches:
             with higher.innerloop_ctx(
                 self.reward_model,
@@ -170,19 +188,16 @@ class MetaLearner(nn.Module):
                     pre.append(_detached(loss_fn(query)))
                 for _ in range(self.inner_steps):
                     diffopt.step(loss_fn(support)["loss_preference"])
+                if not second_order:
+                    # The fast weights were detached after each step: psi + (psi_i - psi).detach() has
+                    # the adapted values and passes the query loss's gradient there straight to psi.
+                    fmodel.update_params([p + (fast - p).detach() for p, fast in zip(params, fmodel.parameters())])
                 out = loss_fn(query)
                 post.append(_detached(out))
-                outer_loss = out["loss_preference"] / len(task_batches)
-                if second_order:
-                    outer_loss.backward()
-                else:
-                    # The fast weights were detached after each step: take the gradient there.
-                    grads = torch.autograd.grad(outer_loss, list(fmodel.parameters()))
-                    for p, grad in zip(params, grads):
-                        p.grad = grad if p.grad is None else p.grad + grad
-        return pre, post
+                outer_loss = outer_loss + out["loss_preference"] / len(task_batches)
+        return outer_loss, pre, post
 
-    def _reptile(self, task_batches) -> tuple[list, list]:
+    def _reptile(self, task_batches) -> tuple[torch.Tensor, list, list]:
         params = list(self.reward_model.parameters())
         pre_loss = BradleyTerryLoss(self.reward_model)
         mean_adapted = [torch.zeros_like(p) for p in params]
@@ -202,9 +217,20 @@ class MetaLearner(nn.Module):
                 post.append(_detached(loss_fn(query)))
                 for total, adapted in zip(mean_adapted, task_model.parameters()):
                     total.add_(adapted, alpha=1.0 / len(task_batches))
-        for p, adapted in zip(params, mean_adapted):
-            p.grad = p.detach() - adapted
-        return pre, post
+        loss = sum(0.5 * (p - adapted).pow(2).sum() for p, adapted in zip(params, mean_adapted))
+        return loss, pre, post
+
+
+def meta_batch(task_batches: Sequence[tuple[TensorDictBase, TensorDictBase]]) -> TensorDict:
+    """``(support, query)`` pairs of tasks as one TensorDict: ``support`` ``[T, S]`` and ``query`` ``[T, Q]``, batch ``[]``.
+
+    The empty batch size makes one meta-batch count as one frame in TorchRL's ``Trainer``,
+    whose frame count is then the number of outer steps.
+    """
+    if len(task_batches) == 0:
+        raise ValueError("task_batches is empty; a meta-batch needs at least one (support, query) pair")
+    return TensorDict({"support": torch.stack([support for support, _ in task_batches]),
+                       "query": torch.stack([query for _, query in task_batches])}, batch_size=[])
 
 
 def adapt(

@@ -3,16 +3,21 @@
 The job reads top to bottom: pairs of every training task drawn once and labelled by the
 teacher (stored as a query table, so reruns and later stages see the same pairs), the
 validation tasks' adaptation and held-out pairs, the ensemble and its
-:class:`~pipeline.meta.MetaLearner`, the resume point, then the loop of outer steps. Each
-outer step draws ``tasks_per_step`` training tasks and, per task, disjoint support and query
-minibatches from its pairs, all with one seeded generator whose state is checkpointed.
-Files in ``out``::
+:class:`~pipeline.meta.MetaLearner`, then TorchRL's ``Trainer`` (:func:`make_pretrain_trainer`)
+and its resume point. The Trainer's "collector" is :class:`MetaBatchCollector`: each outer
+step draws ``tasks_per_step`` training tasks and, per task, disjoint support and query
+minibatches from its pairs, with one seeded generator whose state is checkpointed. The
+learner is the Trainer's loss module: its ``loss_meta`` has the meta-gradient as its
+gradient, so ``DefaultOptimizationStepper`` (backward, ``grad_norm``, the outer optimiser's
+step) is one outer step. Files in ``out``::
 
     settings.json                       what a resumed run must match (outer_steps may grow)
     queries_train.safetensors           every training task's pairs with the teacher's labels (QueryTable)
     queries_valid_adapt.safetensors     K teacher-labelled pairs per valid task, to adapt on
     queries_valid_heldout.safetensors   oracle-labelled pairs of each valid task's held-out episodes
-    pretrain_state.pt                   the resume point: step, learner and outer optimiser state, sampler RNG, logs
+    checkpoints/                        the resume point (torchrl.checkpoint, newest only): learner, outer optimiser,
+                                        sampler RNG, logger scalars, Trainer counters, RNG; architecture in its manifest
+    logs/scalars/                       the CSVLogger's files, one per metric (train/*, val/*, time/step_s)
     reward_ensemble.safetensors         the meta-init (RewardEnsemble.save), for the adaptation stage
     inner_lrs.safetensors               the learned inner step sizes (learn_inner_lr only)
     log.csv                             per outer step: train/pre_adaptation/* and train/post_adaptation/*
@@ -25,10 +30,10 @@ copy of the meta-init with :func:`~pipeline.meta.adapt` (``valid_adapt_steps`` S
 that task's held-out pairs; the columns are means over the valid tasks. For Reptile with an
 Adam inner loop the adaptation is still SGD, the report's adaptation rule.
 
-The loop is a plain loop with a tqdm bar, not TorchRL's ``Trainer``: the installed
-``Trainer`` counts frames from collector batches, drives ``collector.start()``/``shutdown()``
-and writes its own checkpoints, none of which fits a meta-batch of (support, query) pairs
-whose exact resumption needs the sampler's RNG and the learner's optimiser in one file.
+A meta-batch has batch size ``[]``, so the Trainer counts one frame per outer step: its
+``total_frames`` is ``outer_steps`` and the logger's step is the outer step. A resumed run
+continues from the newest checkpoint exactly as an uninterrupted one (same meta-batches,
+same weights, same logged values).
 """
 from __future__ import annotations
 
@@ -36,27 +41,31 @@ import csv
 import dataclasses
 import io
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from tensordict import TensorDictBase
-from tqdm.auto import tqdm
+from tensordict import TensorDict, TensorDictBase
+from torchrl.checkpoint import Checkpoint, CheckpointError, CheckpointRotation
+from torchrl.record.loggers import CSVLogger
+from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
 from pipeline.config import PretrainConfig
 from pipeline.data.preference_sets import load_task_episodes, read_recipe
 from pipeline.io import save_safetensors, write_bytes_atomic
-from pipeline.meta.algorithms import MetaLearner, adapt
+from pipeline.meta.algorithms import MetaLearner, adapt, meta_batch
 from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, make_teacher
 from pipeline.rewards.bradley_terry import evaluate_reward_model
 from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
-# The from-scratch job's helpers: the same seeding, settings check and state reading, not copies.
-from pipeline.rewards.train import label_pairs, load_training_state, open_run, seeded_generator, split_episodes
+# The from-scratch job's helpers: the same seeding, settings check and labelling, not copies.
+from pipeline.rewards.train import label_pairs, open_run, seeded_generator, split_episodes
+from pipeline.rl.hooks import resume  # PPO's: restores the newest checkpoint, drops CSVLogger rows logged after it
 
-__all__ = ["PretrainRun", "INNER_LRS_SCHEMA", "pretrain_reward_model"]
+__all__ = ["PretrainRun", "INNER_LRS_SCHEMA", "MetaBatchCollector", "make_pretrain_trainer", "pretrain_reward_model"]
 
 INNER_LRS_SCHEMA = "rewardpipe.inner_lrs.v1"
-STATE, MODEL, INNER_LRS = "pretrain_state.pt", "reward_ensemble.safetensors", "inner_lrs.safetensors"
+CHECKPOINTS, MODEL, INNER_LRS = "checkpoints", "reward_ensemble.safetensors", "inner_lrs.safetensors"
 LOG, VALID_LOG = "log.csv", "valid.csv"
 TRAIN_QUERIES, ADAPT_QUERIES, HELDOUT_QUERIES = (
     "queries_train.safetensors", "queries_valid_adapt.safetensors", "queries_valid_heldout.safetensors")
@@ -64,7 +73,7 @@ _METRICS = ("loss_preference", "preference_nll", "accuracy")
 _PHASES = ("pre_adaptation", "post_adaptation")
 _LOG_COLUMNS = ("step", *(f"train/{phase}/{name}" for phase in _PHASES for name in _METRICS), "time/step_s")
 _VALID_COLUMNS = ("step", *(f"val/{phase}/{name}" for phase in _PHASES for name in _METRICS))
-_RESUMABLE = ("outer_steps", "checkpoint_every", "progress", "out")  # may differ between a run and its resumption
+_RESUMABLE = ("outer_steps", "checkpoint_every", "progress", "num_threads", "out")  # may differ between a run and its resumption
 _DATA_STREAM, _SAMPLER_STREAM = 0, 1
 
 
@@ -90,15 +99,24 @@ def _architecture(cfg: PretrainConfig) -> RewardArchitecture:
     return RewardArchitecture(hidden_dim=cfg.hidden_dim, num_members=cfg.ensemble_size)
 
 
-def _read_resume_point(path: Path, architecture: RewardArchitecture) -> dict | None:
-    """The saved state, or ``None`` for a new run; a state of another architecture is a one-line ``ValueError``."""
-    if not path.exists():
-        return None
-    state = load_training_state(path)
-    saved = RewardArchitecture(**state["architecture"])
+def _check_resume_point(out: Path, cfg: PretrainConfig) -> None:
+    """One-line ``ValueError`` before any work for a newest checkpoint of another architecture or with more steps taken.
+
+    Both are read from the checkpoint's manifest (JSON), written with every checkpoint.
+    """
+    latest = CheckpointRotation(out / CHECKPOINTS, keep_last=1).latest()
+    if latest is None:
+        return
+    try:
+        metadata = Checkpoint.manifest(latest)["metadata"]
+        saved, steps = RewardArchitecture(**metadata["architecture"]), int(metadata["collected_frames"])
+    except (CheckpointError, KeyError, TypeError, OSError) as error:
+        raise ValueError(f"{latest} is not a readable pretrain checkpoint ({error}); delete it to start the run over") from None
+    architecture = _architecture(cfg)
     if saved != architecture:
-        raise ValueError(f"{path} holds a checkpoint of {saved}, this run builds {architecture}; pick another out= or delete it")
-    return state
+        raise ValueError(f"{latest} holds a checkpoint of {saved}, this run builds {architecture}; pick another out= or delete it")
+    if steps > cfg.outer_steps:
+        raise ValueError(f"run {out} has taken {steps} outer steps already, outer_steps={cfg.outer_steps} asked")
 
 
 def _concat(tables: list[QueryTable]) -> QueryTable:
@@ -157,6 +175,34 @@ def _task_batches(train_pairs: list[TensorDictBase], cfg: PretrainConfig, sample
     return batches
 
 
+class MetaBatchCollector:
+    """The Trainer's data source: an endless stream of meta-batches, one per outer step.
+
+    Each batch is :func:`~pipeline.meta.algorithms.meta_batch` of :func:`_task_batches` (batch
+    size ``[]``: one frame per outer step, so the Trainer's ``total_frames`` is the number of
+    outer steps). The sampler's RNG state is the collector's ``state_dict``, which the
+    Trainer's checkpoint saves, so a resumed run draws the meta-batches an uninterrupted run would.
+    """
+
+    init_random_frames = 0  # read by Trainer.train: optimise from the first batch
+
+    def __init__(self, train_pairs: list[TensorDictBase], cfg: PretrainConfig, sampler: torch.Generator):
+        self.train_pairs, self.cfg, self.sampler = train_pairs, cfg, sampler
+
+    def __iter__(self) -> Iterator[TensorDict]:
+        while True:
+            yield meta_batch(_task_batches(self.train_pairs, self.cfg, self.sampler))
+
+    def state_dict(self) -> dict:
+        return {"sampler": self.sampler.get_state()}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.sampler.set_state(state_dict["sampler"])
+
+    def shutdown(self) -> None:
+        pass  # nothing runs in the background
+
+
 def _validate(learner: MetaLearner, valid_pairs: dict[str, list[TensorDictBase]], steps: int, lr) -> dict[str, float]:
     """Means over valid tasks of held-out metrics at the meta-init and after :func:`adapt` on the task's K pairs."""
     sums = {f"val/{phase}/{name}": 0.0 for phase in _PHASES for name in _METRICS}
@@ -169,6 +215,13 @@ def _validate(learner: MetaLearner, valid_pairs: dict[str, list[TensorDictBase]]
     return sums
 
 
+def _table(logger: CSVLogger, columns: tuple[str, ...]) -> list[dict]:
+    """The logger's scalars of ``columns`` as rows by step (the logger's state is checkpointed: no other history)."""
+    values = {column: dict(logger.experiment.scalars.get(column, [])) for column in columns[1:]}
+    steps = sorted(set().union(*(column.keys() for column in values.values())))
+    return [{"step": step, **{column: values[column][step] for column in columns[1:]}} for step in steps]
+
+
 def _write_csv(path: Path, columns: tuple[str, ...], rows: list[dict]) -> None:
     text = io.StringIO()
     writer = csv.DictWriter(text, fieldnames=columns)
@@ -177,24 +230,81 @@ def _write_csv(path: Path, columns: tuple[str, ...], rows: list[dict]) -> None:
     write_bytes_atomic(path, text.getvalue().encode())
 
 
-def _write_logs(out: Path, history: list[dict], valid_history: list[dict]) -> None:
-    _write_csv(out / LOG, _LOG_COLUMNS, history)
-    _write_csv(out / VALID_LOG, _VALID_COLUMNS, valid_history)
-
-
-def _save_state(path: Path, learner: MetaLearner, sampler: torch.Generator, history: list, valid_history: list) -> None:
-    buffer = io.BytesIO()
-    torch.save({"step": len(history), "architecture": dataclasses.asdict(learner.reward_model.architecture),
-                "learner": learner.state_dict(), "outer_optimizer": learner.outer_optimizer.state_dict(),
-                "sampler": sampler.get_state(), "history": history, "valid_history": valid_history}, buffer)
-    write_bytes_atomic(path, buffer.getvalue())
-
-
-def _save_model(out: Path, learner: MetaLearner) -> None:
+def _write_outputs(out: Path, learner: MetaLearner, logger: CSVLogger) -> None:
+    """The meta-init (and learned step sizes) and the wide log.csv / valid.csv tables."""
     learner.reward_model.save(out / MODEL)
     if len(learner.inner_lrs):
         names = [name for name, _ in learner.reward_model.named_parameters()]
         save_safetensors(out / INNER_LRS, dict(zip(names, learner.inner_lrs)), {"schema": INNER_LRS_SCHEMA})
+    _write_csv(out / LOG, _LOG_COLUMNS, _table(logger, _LOG_COLUMNS))
+    _write_csv(out / VALID_LOG, _VALID_COLUMNS, _table(logger, _VALID_COLUMNS))
+
+
+def make_pretrain_trainer(cfg: PretrainConfig, learner: MetaLearner, collector: MetaBatchCollector,
+                          valid_pairs: dict[str, list[TensorDictBase]]) -> Trainer:
+    """TorchRL's Trainer over meta-batches: one batch, one ``DefaultOptimizationStepper`` step on ``loss_meta``.
+
+    Hooks, in the order they run each outer step: ``pre_optim_steps`` starts the step's clock;
+    ``post_optim_complete_log`` logs ``train/*`` (the step's pre/post-adaptation query metrics,
+    ``train/grad_norm``) and ``time/step_s``; ``post_steps_log`` validates every
+    ``valid_every`` steps (``val/*``) and, every ``checkpoint_every`` steps, writes the model
+    and the CSV tables just before the Trainer's checkpoint of the same step. Everything goes
+    through a CSVLogger against the step (``out/logs/scalars``). The checkpoint
+    (``out/checkpoints``, ``torchrl.checkpoint``) holds the learner, its outer optimiser, the
+    collector's sampler, the logger's scalars, the Trainer's counters and the global RNG.
+    """
+    out = Path(cfg.out)
+    architecture = dataclasses.asdict(learner.reward_model.architecture)
+    trainer = Trainer(
+        collector=collector,
+        total_frames=cfg.outer_steps,
+        frame_skip=1,
+        optim_steps_per_batch=1,
+        loss_module=learner,
+        optimizer=learner.outer_optimizer,
+        optimization_stepper=DefaultOptimizationStepper(),
+        clip_norm=None,  # no clipping (the report's outer step); grad_norm is still logged
+        logger=CSVLogger(exp_name="logs", log_dir=str(out)),
+        log_interval=0,  # every metric at every step
+        progress_bar=cfg.progress,
+        checkpoint=Checkpoint(),
+        checkpoint_rotation=CheckpointRotation(out / CHECKPOINTS, keep_last=1),
+        checkpoint_metadata=lambda trainer: {"architecture": architecture},  # read before work on resumption
+        save_trainer_interval=cfg.checkpoint_every - 1,  # the Trainer saves once more than this many steps passed
+        auto_log_optim_steps=False,
+    )
+    adapt_lr = list(learner.inner_lrs) if cfg.learn_inner_lr else cfg.inner_lr
+    clock, on_bar = {}, {}  # on_bar: the one metric per stage shown on the progress bar, logged by its own hook
+
+    def start_clock() -> None:
+        clock["start"] = time.perf_counter()
+
+    def log_step(optim_steps: int, losses: TensorDictBase) -> dict:
+        row = {f"train/{key}": value.item() for key, value in losses.exclude("loss_meta").flatten_keys("/").items()}
+        on_bar["train/post_adaptation/accuracy"] = row.pop("train/post_adaptation/accuracy")
+        return {**row, "time/step_s": time.perf_counter() - clock["start"]}
+
+    def validate(batch) -> dict | None:
+        if not cfg.valid_every or trainer.collected_frames % cfg.valid_every:
+            return None
+        row = _validate(learner, valid_pairs, cfg.valid_adapt_steps, adapt_lr)
+        on_bar["val/post_adaptation/accuracy"] = row.pop("val/post_adaptation/accuracy")
+        return row
+
+    def show_on_bar(*args) -> dict | None:
+        return {**on_bar, "log_pbar": True} if on_bar else None
+
+    def write_outputs(batch) -> None:
+        on_bar.clear()
+        if trainer.collected_frames % cfg.checkpoint_every == 0 or trainer.collected_frames == cfg.outer_steps:
+            _write_outputs(out, learner, trainer.logger)
+
+    trainer.register_op("pre_optim_steps", start_clock)
+    trainer.register_op("post_optim_complete_log", log_step)
+    trainer.register_op("post_steps_log", validate)
+    trainer.register_op("post_steps_log", show_on_bar)
+    trainer.register_op("post_steps_log", write_outputs)
+    return trainer
 
 
 def pretrain_reward_model(cfg: PretrainConfig) -> PretrainRun:
@@ -202,18 +312,19 @@ def pretrain_reward_model(cfg: PretrainConfig) -> PretrainRun:
 
     Raises:
         ValueError: one line, for a run folder of other settings or another architecture, a
-            damaged training state or dataset shard, or a teacher that skips too many pairs.
+            damaged checkpoint or dataset shard, or a teacher that skips too many pairs.
     """
     out = Path(cfg.out)
-    architecture = _architecture(cfg)
-    state = _read_resume_point(out / STATE, architecture)
+    torch.set_num_threads(cfg.num_threads)
+    _check_resume_point(out, cfg)
+    resuming = CheckpointRotation(out / CHECKPOINTS, keep_last=1).latest() is not None
     open_run(out, _settings(cfg))
     recipe = read_recipe(cfg.dataset_root)
     train_tasks = recipe.train_tasks
     valid_tasks = recipe.valid_tasks if cfg.valid_every else ()
 
     # --- pairs and labels: drawn once, then read back from the query tables ---
-    if state is None:
+    if not resuming:
         train_queries, adapt_queries, heldout_queries = _draw_queries(cfg, train_tasks, valid_tasks)
         train_queries.save(out / TRAIN_QUERIES)
         if valid_tasks:
@@ -226,39 +337,18 @@ def pretrain_reward_model(cfg: PretrainConfig) -> PretrainRun:
     train_pairs = [pairs for (pairs,) in _gather(cfg, "train", [train_queries]).values()]
     valid_pairs = _gather(cfg, "valid", [adapt_queries, heldout_queries]) if valid_tasks else {}
 
-    # --- model, meta-learner, resume point ---
+    # --- model, meta-learner, meta-batches, the Trainer and its resume point ---
     model = RewardEnsemble(hidden_dim=cfg.hidden_dim, num_members=cfg.ensemble_size, seed=cfg.seed)
     learner = MetaLearner(model, cfg.algorithm, cfg.inner_lr, cfg.inner_steps, cfg.outer_lr, cfg.inner_optimizer,
                           cfg.learn_inner_lr)
-    sampler = seeded_generator(cfg.seed, _SAMPLER_STREAM)
-    history: list[dict[str, float]] = []
-    valid_history: list[dict[str, float]] = []
-    if state is not None:
-        learner.load_state_dict(state["learner"])
-        learner.outer_optimizer.load_state_dict(state["outer_optimizer"])
-        sampler.set_state(state["sampler"])
-        history, valid_history = state["history"], state["valid_history"]
-    if len(history) > cfg.outer_steps:
-        raise ValueError(f"run {out} has taken {len(history)} outer steps already, outer_steps={cfg.outer_steps} asked")
-    adapt_lr = list(learner.inner_lrs) if cfg.learn_inner_lr else cfg.inner_lr
+    collector = MetaBatchCollector(train_pairs, cfg, seeded_generator(cfg.seed, _SAMPLER_STREAM))
+    trainer = make_pretrain_trainer(cfg, learner, collector, valid_pairs)
+    resume(trainer)
 
-    # --- the loop: meta-batch, outer step, validate, checkpoint, log ---
-    bar = tqdm(range(len(history), cfg.outer_steps), initial=len(history), total=cfg.outer_steps,
-               desc=f"pretrain {cfg.algorithm}", unit="step", disable=not cfg.progress)
-    for step in bar:
-        start = time.perf_counter()
-        metrics = learner.outer_step(_task_batches(train_pairs, cfg, sampler)).flatten_keys("/")
-        row = {"step": step + 1, **{column: metrics[column.removeprefix("train/")].item() for column in _LOG_COLUMNS[1:-1]}}
-        row["time/step_s"] = time.perf_counter() - start
-        history.append(row)
-        if cfg.valid_every and (step + 1) % cfg.valid_every == 0:
-            valid_history.append({"step": step + 1, **_validate(learner, valid_pairs, cfg.valid_adapt_steps, adapt_lr)})
-            bar.set_postfix(val_post_accuracy=f"{valid_history[-1]['val/post_adaptation/accuracy']:.3f}")
-        if (step + 1) % cfg.checkpoint_every == 0 or step + 1 == cfg.outer_steps:
-            _save_state(out / STATE, learner, sampler, history, valid_history)  # the resume point goes first
-            _save_model(out, learner)
-            _write_logs(out, history, valid_history)
-    # A kill between the state and the files after it leaves them one checkpoint behind: catch up.
-    _save_model(out, learner)
-    _write_logs(out, history, valid_history)
-    return PretrainRun(learner, train_queries, history, valid_history)
+    # --- the outer steps; SIGINT/SIGTERM stop after the current one with a checkpoint ---
+    if trainer.collected_frames < cfg.outer_steps:
+        with trainer.stop_on_signal():
+            trainer.train()
+    # A kill between the checkpoint and the files, or a stop by signal, leaves them behind: catch up.
+    _write_outputs(out, learner, trainer.logger)
+    return PretrainRun(learner, train_queries, _table(trainer.logger, _LOG_COLUMNS), _table(trainer.logger, _VALID_COLUMNS))

@@ -1,0 +1,20 @@
+# rewardpipe plot-adapt: held-out accuracy against the number of queries K, per init (maml, reptile, iterated_maml, scratch)
+# and prior setting, mean ± std over seeds (the report's Figures 3-8), and the queries a meta-init saves against scratch.
+# rewardpipe plot-adapt runs_glob='runs/adapt/**' out=figures/adapt
+defaults:
+  - plot_adapt_schema   # types and ranges (pipeline/config.py)
+  - _self_
+
+runs_glob: runs/adapt/**  # folders of rewardpipe adapt runs (** recurses); every result.json found is one run
+metric: post_adaptation/accuracy   # the result.json key drawn against K (post_adaptation/preference_nll, ...)
+reference: scratch        # the init whose accuracy at each K the others must reach (queries_saved.csv)
+out: figures/adapt        # <task>_<prior>_<method>.png and .pdf, table.csv, queries_saved.csv (replaced atomically), hydra/
+
+hydra:
+  job:
+    name: plot-adapt
+  run:
+    dir: ${out}/hydra
+  sweep:
+    dir: figures/plot-adapt-multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}

@@ -1,0 +1,195 @@
+"""``rewardpipe plot-adapt``: held-out accuracy against the number of queries K, per init and prior (the report's Figures 3-8).
+
+A run is a folder written by ``rewardpipe adapt``, read through its ``result.json`` (task,
+init, method, K, prior, seed, held-out metrics). Its *init* is named by what it adapted:
+``scratch``, or the ``algorithm`` of the ``rewardpipe pretrain`` run whose
+``reward_ensemble.safetensors`` it started from (that run's ``settings.json``), or else the
+checkpoint's folder name. Runs of one (task, prior, method, init, K) differ by seed: a
+point is their mean ± std (numpy's, ``ddof=0``).
+
+Per (task, prior, method), one figure (PNG and PDF) draws each init's curve against K on a
+log axis. ``table.csv`` holds every point; ``queries_saved.csv`` answers how many queries a
+meta-init saves: for each K of the reference init (``scratch``), the reference's mean
+accuracy there, and the smallest K at which the init's mean curve, linearly interpolated in
+log K between the Ks it was run at, first reaches it. ``queries_saved`` is the reference's K
+minus that K. Where the init is at or above the target already at its smallest K, the K
+needed is only known to be at most that K (``at_most: true``, saved queries a lower bound);
+where it never reaches the target within its Ks, the K needed is empty.
+"""
+from __future__ import annotations
+
+import csv
+import glob
+import io
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from pipeline.io import write_bytes_atomic
+
+__all__ = ["AdaptPoint", "init_label", "load_adapt_results", "adapt_points", "queries_needed", "queries_saved_rows",
+           "report_adaptation"]
+
+RESULT = "result.json"
+_KEYS = ("task", "init", "method", "num_queries", "prior", "seed")
+
+
+@dataclass(frozen=True)
+class AdaptPoint:
+    """One point of a curve: the mean ± std over seeds of a metric of the runs of one (task, prior, method, init, K)."""
+
+    task: str
+    prior: str
+    method: str
+    init: str
+    num_queries: int
+    mean: float
+    std: float
+    seeds: int
+
+
+def init_label(init: str) -> str:
+    """``scratch``, the pretrain run's ``algorithm`` (its ``settings.json`` beside the checkpoint), or the checkpoint's folder."""
+    if init == "scratch":
+        return init
+    settings = Path(init).parent / "settings.json"
+    if settings.exists():
+        algorithm = json.loads(settings.read_text()).get("algorithm")
+        if algorithm:
+            return algorithm
+    return Path(init).parent.name
+
+
+def load_adapt_results(runs_glob: str, metric: str) -> list[dict]:
+    """Every ``result.json`` under the folders ``runs_glob`` matches (``**`` recurses), with its ``init_label``.
+
+    Raises:
+        ValueError: one line, when none is found or one lacks a key or the metric.
+    """
+    paths = sorted({Path(path) for pattern in (runs_glob, f"{runs_glob.rstrip('/')}/**/{RESULT}")
+                    for path in glob.glob(pattern, recursive=True) if Path(path).name == RESULT})
+    if not paths:
+        raise ValueError(f"no {RESULT} under {runs_glob!r}: run rewardpipe adapt first, or point runs_glob at its runs")
+    results = []
+    for path in paths:
+        try:
+            result = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise ValueError(f"{path} is not a readable {RESULT} ({error})") from None
+        missing = [key for key in (*_KEYS, metric) if key not in result]
+        if missing:
+            raise ValueError(f"{path} has no {', '.join(missing)}; known metrics: "
+                             f"{', '.join(key for key in result if key.startswith(('pre_', 'post_')))}")
+        results.append({**result, "init_label": init_label(result["init"]), "path": str(path.parent)})
+    return results
+
+
+def adapt_points(results: Sequence[dict], metric: str) -> list[AdaptPoint]:
+    """The mean ± std over seeds of ``metric`` per (task, prior, method, init, K), sorted by those keys."""
+    groups: dict[tuple, list[float]] = {}
+    for result in results:
+        key = (result["task"], result["prior"], result["method"], result["init_label"], int(result["num_queries"]))
+        groups.setdefault(key, []).append(float(result[metric]))
+    return [AdaptPoint(*key, float(np.mean(values)), float(np.std(values)), len(values)) for key, values in sorted(groups.items())]
+
+
+def queries_needed(ks: Sequence[int], means: Sequence[float], target: float) -> tuple[float | None, bool]:
+    """The smallest K at which the curve ``(ks, means)`` reaches ``target``, interpolated linearly in log K.
+
+    Returns ``(K, at_most)``: ``at_most`` when the curve is at or above ``target`` already at its
+    first K (the K needed is at most that); ``(None, False)`` when it never reaches it.
+
+    Examples:
+        >>> needed, at_most = queries_needed([10, 100], [0.6, 0.8], 0.7)  # halfway in log K: sqrt(10 * 100)
+        >>> round(needed, 2), at_most
+        (31.62, False)
+        >>> queries_needed([10, 100], [0.9, 0.95], 0.7), queries_needed([10, 100], [0.5, 0.6], 0.7)
+        ((10.0, True), (None, False))
+    """
+    if means[0] >= target:
+        return float(ks[0]), True
+    for (k0, m0), (k1, m1) in zip(zip(ks, means), zip(ks[1:], means[1:])):
+        if m1 >= target:
+            fraction = (target - m0) / (m1 - m0)
+            return float(math.exp(math.log(k0) + fraction * (math.log(k1) - math.log(k0)))), False
+    return None, False
+
+
+def queries_saved_rows(points: Sequence[AdaptPoint], reference: str = "scratch") -> list[dict]:
+    """Per (task, prior, method, init other than ``reference``) and per K of the reference: the queries the init saves."""
+    curves: dict[tuple, dict[str, list[AdaptPoint]]] = {}
+    for point in points:
+        curves.setdefault((point.task, point.prior, point.method), {}).setdefault(point.init, []).append(point)
+    rows = []
+    for (task, prior, method), inits in curves.items():
+        if reference not in inits:
+            continue
+        for init, curve in inits.items():
+            if init == reference:
+                continue
+            ks, means = [p.num_queries for p in curve], [p.mean for p in curve]
+            for target in inits[reference]:
+                needed, at_most = queries_needed(ks, means, target.mean)
+                rows.append({"task": task, "prior": prior, "method": method, "init": init,
+                             f"{reference}_K": target.num_queries, f"{reference}_accuracy": round(target.mean, 4),
+                             "init_K_needed": None if needed is None else round(needed, 1), "at_most": at_most,
+                             "queries_saved": None if needed is None else round(target.num_queries - needed, 1)})
+    return rows
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    text = io.StringIO()
+    if rows:
+        writer = csv.DictWriter(text, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    write_bytes_atomic(path, text.getvalue().encode())
+
+
+def _figure(points: Sequence[AdaptPoint], metric: str, title: str) -> Figure:
+    figure = Figure(figsize=(5, 3.6), layout="constrained")
+    ax = figure.subplots()
+    for init in sorted({p.init for p in points}, key=lambda name: (name == "scratch", name)):
+        curve = [p for p in points if p.init == init]
+        ks = np.array([p.num_queries for p in curve])
+        mean, std = np.array([p.mean for p in curve]), np.array([p.std for p in curve])
+        line, = ax.plot(ks, mean, marker="o", label=f"{init} ({min(p.seeds for p in curve)} seeds)",
+                        linestyle="--" if init == "scratch" else "-")
+        ax.fill_between(ks, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+    ax.set_xscale("log")
+    ks = sorted({p.num_queries for p in points})
+    ax.set_xticks(ks, [str(k) for k in ks])
+    ax.set_xlabel("queries K")
+    ax.set_ylabel(f"held-out {metric.split('/')[-1]}")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    return figure
+
+
+def report_adaptation(results: Sequence[dict], out: str | Path, metric: str = "post_adaptation/accuracy",
+                      reference: str = "scratch") -> tuple[list[Path], list[dict], list[dict]]:
+    """Figures per (task, prior, method), ``table.csv`` and ``queries_saved.csv`` in ``out``; returns the files and both tables."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    points = adapt_points(results, metric)
+    files = []
+    for task, prior, method in sorted({(p.task, p.prior, p.method) for p in points}):
+        figure = _figure([p for p in points if (p.task, p.prior, p.method) == (task, prior, method)], metric,
+                         f"{task}, prior {prior}, {method} queries")
+        for suffix in ("png", "pdf"):
+            buffer = io.BytesIO()
+            figure.savefig(buffer, format=suffix, dpi=150)
+            path = out / f"{task}_{prior}_{method}.{suffix}"
+            write_bytes_atomic(path, buffer.getvalue())
+            files.append(path)
+    table = [{"task": p.task, "prior": p.prior, "method": p.method, "init": p.init, "K": p.num_queries,
+              f"{metric}_mean": round(p.mean, 4), f"{metric}_std": round(p.std, 4), "seeds": p.seeds} for p in points]
+    saved = queries_saved_rows(points, reference)
+    _write_csv(out / "table.csv", table)
+    _write_csv(out / "queries_saved.csv", saved)
+    return files + [out / "table.csv", out / "queries_saved.csv"], table, saved

@@ -1,0 +1,99 @@
+"""rewardpipe plot-adapt: init names, means over seeds, queries needed on log K, files, the command and its errors."""
+import csv
+import json
+import math
+
+import pytest
+
+from pipeline.cli import main
+from pipeline.meta.report import adapt_points, init_label, load_adapt_results, queries_needed, report_adaptation
+
+METRIC = "post_adaptation/accuracy"
+# (init folder, K) -> accuracy per seed 0, 1, 2
+ACCURACY = {
+    ("scratch", 10): (0.50, 0.54, 0.52), ("scratch", 100): (0.70, 0.74, 0.72),
+    ("maml", 10): (0.62, 0.62, 0.62), ("maml", 100): (0.82, 0.82, 0.82),
+    ("reptile", 10): (0.75, 0.75, 0.75), ("reptile", 100): (0.80, 0.80, 0.80),
+}
+
+
+@pytest.fixture
+def adapt_runs(tmp_path):
+    """Adapt results of scratch and two pretrain runs (one with settings.json, one without) on one task and prior."""
+    inits = {"scratch": "scratch"}
+    for name, settings in (("maml", {"algorithm": "maml"}), ("reptile", None)):
+        folder = tmp_path / "pretrain" / name
+        folder.mkdir(parents=True)
+        if settings is not None:
+            (folder / "settings.json").write_text(json.dumps(settings))
+        inits[name] = str(folder / "reward_ensemble.safetensors")
+    for (init, k), values in ACCURACY.items():
+        for seed, accuracy in enumerate(values):
+            out = tmp_path / "runs" / "adapt" / "drawer-open-v3" / f"{init}-K{k}-seed{seed}"
+            out.mkdir(parents=True)
+            (out / "result.json").write_text(json.dumps({
+                "task": "drawer-open-v3", "init": inits[init], "method": "disagreement", "num_queries": k, "prior": "none",
+                "seed": seed, "pre_adaptation/accuracy": 0.5, METRIC: accuracy}))
+    return tmp_path
+
+
+def test_init_labels_name_the_pretrain_algorithm_or_folder(adapt_runs):
+    assert init_label("scratch") == "scratch"
+    assert init_label(str(adapt_runs / "pretrain" / "maml" / "reward_ensemble.safetensors")) == "maml"
+    assert init_label(str(adapt_runs / "pretrain" / "reptile" / "reward_ensemble.safetensors")) == "reptile"  # folder name
+
+
+def test_points_are_means_and_stds_over_seeds(adapt_runs):
+    points = adapt_points(load_adapt_results(str(adapt_runs / "runs" / "adapt"), METRIC), METRIC)
+    assert [(p.init, p.num_queries, p.seeds) for p in points] == [
+        ("maml", 10, 3), ("maml", 100, 3), ("reptile", 10, 3), ("reptile", 100, 3), ("scratch", 10, 3), ("scratch", 100, 3)]
+    scratch_10 = points[4]
+    assert scratch_10.mean == pytest.approx(0.52) and scratch_10.std == pytest.approx(math.sqrt(0.0008 / 3))
+
+
+def test_queries_needed_interpolates_on_log_k():
+    needed, at_most = queries_needed([10, 25, 100], [0.5, 0.6, 0.8], 0.7)
+    assert not at_most and needed == pytest.approx(math.exp(math.log(25) + 0.5 * (math.log(100) - math.log(25))))  # 50
+    assert queries_needed([10, 25, 100], [0.5, 0.6, 0.8], 0.6) == (pytest.approx(25.0), False)
+    assert queries_needed([10, 100], [0.75, 0.8], 0.7) == (10.0, True)
+    assert queries_needed([10, 100], [0.5, 0.6], 0.7) == (None, False)
+
+
+def test_report_writes_figures_and_tables_and_queries_saved(adapt_runs):
+    results = load_adapt_results(str(adapt_runs / "runs" / "adapt" / "**"), METRIC)
+    files, table, saved = report_adaptation(results, adapt_runs / "figures", METRIC)
+    assert sorted(path.name for path in files) == ["drawer-open-v3_none_disagreement.pdf", "drawer-open-v3_none_disagreement.png",
+                                                  "queries_saved.csv", "table.csv"]
+    assert all(path.stat().st_size > 1000 for path in files if path.suffix in (".png", ".pdf"))
+    assert len(table) == 6 and table[0]["K"] == 10 and table[0][f"{METRIC}_mean"] == 0.62
+    rows = {(row["init"], row["scratch_K"]): row for row in saved}
+    # maml: 0.62 at 10, 0.82 at 100; scratch's 0.72 at K=100 is reached halfway in log K: K = sqrt(10 * 100)
+    assert rows["maml", 100]["init_K_needed"] == pytest.approx(31.6) and not rows["maml", 100]["at_most"]
+    assert rows["maml", 100]["queries_saved"] == pytest.approx(68.4)
+    assert rows["maml", 10]["at_most"] and rows["maml", 10]["init_K_needed"] == 10  # above scratch's 0.52 already
+    assert rows["reptile", 100]["at_most"] and rows["reptile", 100]["queries_saved"] == 90
+    with open(adapt_runs / "figures" / "queries_saved.csv") as file:
+        assert len(list(csv.DictReader(file))) == 4
+
+
+def test_plot_adapt_command(adapt_runs, monkeypatch, capsys):
+    monkeypatch.chdir(adapt_runs)
+    assert main(["plot-adapt", "runs_glob=runs/adapt/**", "out=figures/adapt"]) == 0
+    out = capsys.readouterr().out
+    assert "drawer-open-v3 prior none disagreement: scratch has 0.720 at K=100, maml reaches it at K=31.6" in out
+    assert "scratch has 0.520 at K=10, reptile reaches it at K<=10" in out
+    assert "18 adapt run(s), 6 points: 2 figure files, table.csv and queries_saved.csv in figures/adapt" in out
+    assert (adapt_runs / "figures" / "adapt" / "drawer-open-v3_none_disagreement.png").exists()
+
+
+@pytest.mark.parametrize("override, message", [
+    ("runs_glob=nowhere/**", "no result.json under 'nowhere/**'"),
+    ("metric=post_adaptation/f1", "has no post_adaptation/f1; known metrics: pre_adaptation/accuracy, post_adaptation/accuracy"),
+    ("reference=fomaml", "reference init 'fomaml' has no run under 'runs/adapt/**'; its inits: maml, reptile, scratch"),
+])
+def test_bad_command_lines_are_one_line_errors(override, message, adapt_runs, monkeypatch, capsys):
+    monkeypatch.chdir(adapt_runs)
+    assert main(["plot-adapt", "runs_glob=runs/adapt/**", "out=figures/adapt", override]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err
+    assert not (adapt_runs / "figures").exists()
