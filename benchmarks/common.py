@@ -1,6 +1,7 @@
-"""What the collection benchmarks share: the small MLP policy and a timed Collector run."""
+"""What the collection benchmarks share: the small MLP policy, a timed Collector run, the clocks."""
 from __future__ import annotations
 
+import resource
 import time
 
 import torch
@@ -20,15 +21,25 @@ def mlp() -> torch.nn.Module:
     )
 
 
-def collector_frames_per_second(env: EnvBase, frames: int, frames_per_batch: int) -> float:
+def cpu_seconds() -> float:
+    """CPU time of this process and its finished children: on shared cores, unlike wall time,
+    it does not count the time other jobs had the core (``--clock cpu`` of the benchmarks)."""
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
+
+
+CLOCKS = {"wall": time.perf_counter, "cpu": cpu_seconds}
+
+
+def collector_frames_per_second(env: EnvBase, frames: int, frames_per_batch: int, clock=time.perf_counter) -> float:
     """Frames/s of TorchRL's Collector running :func:`mlp` on ``env``, after one warm-up batch."""
     policy = TensorDictModule(mlp(), in_keys=["observation"], out_keys=["action"])
     collector = Collector(env, policy, frames_per_batch=frames_per_batch, total_frames=-1)
     batches = iter(collector)
     next(batches)  # warm-up: first reset, lazy allocations
-    collected, start = 0, time.perf_counter()
+    collected, start = 0, clock()
     while collected < frames:
         collected += next(batches).numel()
-    rate = collected / (time.perf_counter() - start)
+    rate = collected / (clock() - start)
     collector.shutdown()
     return rate

@@ -8,6 +8,8 @@ each shard's arrays with ``np.savez``; the builder is ``build_preference_set`` (
 collection into memmap shards). With W workers, W x ``--goals-per-worker`` goal shards are
 done, W at a time (spawn process pools for both; both timings include starting the pool).
 Rows are interleaved over ``--repeats`` rounds and each keeps its best, one torch thread each.
+On shared cores ``--clock cpu`` times the CPU seconds of this process and its pool workers
+(divided by W) instead of wall time, so other jobs' load does not pick the winner.
 
     python benchmarks/dataset_throughput.py --task drawer-open-v3 --workers 1 2
 
@@ -27,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from common import CLOCKS
 
 from pipeline.data.preference_sets import SPLITS, HS22_POLICY_MIX, PreferenceSetRecipe, build_preference_set, goal_shard_seed
 from pipeline.envs import ACTION_DIM, GOAL_SLICE, NUM_GOALS, TASKS, goal_positions, make_gym_env
@@ -66,10 +69,11 @@ def naive_goal_shard(task: str, goal: int, seed: int, policy_mix: dict, noise: f
     return path.stat().st_size
 
 
-def naive_loop(task: str, num_goals: int, workers: int, policy_mix: dict, noise: float, steps: int, seed: int) -> float:
+def naive_loop(task: str, num_goals: int, workers: int, policy_mix: dict, noise: float, steps: int, seed: int,
+               clock=time.perf_counter) -> float:
     """Episodes/s of the naive loop over ``num_goals`` goal shards, ``workers`` at a time."""
     with tempfile.TemporaryDirectory() as out:
-        start = time.perf_counter()
+        start = clock()
         jobs = [(task, goal, goal_shard_seed(seed, task, goal), policy_mix, noise, steps, out) for goal in range(num_goals)]
         if workers == 1:
             for job in jobs:
@@ -77,18 +81,23 @@ def naive_loop(task: str, num_goals: int, workers: int, policy_mix: dict, noise:
         else:
             with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
                 list(pool.map(naive_goal_shard, *zip(*jobs)))
-        return num_goals * sum(policy_mix.values()) / (time.perf_counter() - start)
+        return num_goals * sum(policy_mix.values()) / _elapsed(start, clock, workers)
+
+
+def _elapsed(start: float, clock, workers: int) -> float:
+    """Seconds since ``start``; CPU seconds are shared out over the workers, as wall time is."""
+    return (clock() - start) / (workers if clock is CLOCKS["cpu"] else 1)
 
 
 def builder(task: str, num_goals: int, workers: int, policy_mix: dict, noise: float, steps: int, seed: int,
-            num_envs: int) -> tuple[float, float]:
+            num_envs: int, clock=time.perf_counter) -> tuple[float, float]:
     """Episodes/s of ``build_preference_set`` on the same goal shards, and its bytes per episode."""
     recipe = PreferenceSetRecipe(train_tasks=(task,), valid_tasks=(), num_goals=num_goals, policy_mix=policy_mix,
                                  action_noise_std=noise, seed=seed, num_envs=num_envs, max_episode_steps=steps)
     with tempfile.TemporaryDirectory() as root:
-        start = time.perf_counter()
+        start = clock()
         summary = build_preference_set(root, recipe, num_workers=workers, progress=False)
-        seconds = time.perf_counter() - start
+        seconds = _elapsed(start, clock, workers)
     return summary.episodes_built / seconds, summary.bytes_built / summary.episodes_built
 
 
@@ -103,7 +112,10 @@ def main() -> None:
     parser.add_argument("--goals-per-worker", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--clock", choices=CLOCKS, default="wall",
+                        help="cpu: CPU time of this process and its pool workers, split over the workers (shared cores)")
     args = parser.parse_args()
+    clock = CLOCKS[args.clock]
     torch.set_num_threads(1)
     goal_positions(args.task)  # both loops read it; build the cache outside the timings
 
@@ -111,8 +123,8 @@ def main() -> None:
     for workers in args.workers:
         goals = workers * args.goals_per_worker
         common = (args.task, goals, workers, args.policy_mix, args.noise, args.steps, args.seed)
-        rows[f"naive gymnasium loop, {workers} worker(s)"] = (workers, lambda common=common: (naive_loop(*common), None))
-        rows[f"rewardpipe dataset builder, {workers} worker(s)"] = (workers, lambda common=common: builder(*common, args.num_envs))
+        rows[f"naive gymnasium loop, {workers} worker(s)"] = (workers, lambda common=common: (naive_loop(*common, clock), None))
+        rows[f"rewardpipe dataset builder, {workers} worker(s)"] = (workers, lambda common=common: builder(*common, args.num_envs, clock))
     best = {name: (0.0, None) for name in rows}
     for _ in range(args.repeats):
         for name, (_, measure) in rows.items():
@@ -122,9 +134,11 @@ def main() -> None:
 
     episodes_per_goal = sum(args.policy_mix.values())
     print(f"task {args.task}, {episodes_per_goal} episodes per goal shard x {args.goals_per_worker} shard(s) per worker, "
-          f"{args.steps} steps, noise {args.noise}, builder num_envs {args.num_envs}, best of {args.repeats}, 1 torch thread")
+          f"{args.steps} steps, noise {args.noise}, builder num_envs {args.num_envs}, best of {args.repeats}, 1 torch thread, "
+          f"{args.clock} clock")
     print(f"{'configuration':44s} {'episodes/s':>10s} {'per worker':>10s} {'vs naive':>9s}")
-    summary = {"task": args.task, "episodes_per_goal": episodes_per_goal, "steps": args.steps, "num_envs": args.num_envs}
+    summary = {"task": args.task, "episodes_per_goal": episodes_per_goal, "steps": args.steps, "num_envs": args.num_envs,
+               "clock": args.clock}
     for workers in args.workers:
         naive_rate = best[f"naive gymnasium loop, {workers} worker(s)"][0]
         builder_rate, bytes_per_episode = best[f"rewardpipe dataset builder, {workers} worker(s)"]

@@ -25,6 +25,7 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch
+from common import CLOCKS
 from torch import nn
 
 from pipeline.cli import check_command_line
@@ -42,11 +43,11 @@ def ppo_config(task: str, num_envs: int, frames: int, run_dir: str):
     return cfg
 
 
-def rewardpipe_ppo(cfg, warmup: int, batches: int) -> float:
+def rewardpipe_ppo(cfg, warmup: int, batches: int, clock=time.perf_counter) -> float:
     """rewardpipe's PPO: TorchRL Collector, ClipPPOLoss, GAE and hooks on TorchRL's Trainer."""
     trainer = make_ppo_trainer(cfg)
     stamps = []  # after each batch's updates, before the Trainer's final checkpoint
-    trainer.register_op("post_steps", lambda: stamps.append(time.perf_counter()))
+    trainer.register_op("post_steps", lambda: stamps.append(clock()))
     trainer.train()
     return batches * cfg.collector.frames_per_batch / (stamps[warmup + batches - 1] - stamps[warmup - 1])
 
@@ -95,7 +96,7 @@ def make_thunk(task: str, seed: int, gamma: float, clip: float):
     return thunk
 
 
-def plain_ppo(cfg, warmup: int, batches: int) -> float:
+def plain_ppo(cfg, warmup: int, batches: int, clock=time.perf_counter) -> float:
     """CleanRL's ppo_continuous_action loop over the same envs; returns frames/s."""
     torch.manual_seed(cfg.seed)
     num_envs, frames_per_batch = cfg.env.num_envs, cfg.collector.frames_per_batch
@@ -159,7 +160,7 @@ def plain_ppo(cfg, warmup: int, batches: int) -> float:
                 loss.backward()
                 nn.utils.clip_grad_norm_(agent.parameters(), cfg.optim.max_grad_norm)
                 optimizer.step()
-        stamps.append(time.perf_counter())
+        stamps.append(clock())
     envs.close()
     return batches * frames_per_batch / (stamps[warmup + batches - 1] - stamps[warmup - 1])
 
@@ -172,24 +173,26 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=1, help="batches run before the clock starts")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads, the same for both")
+    parser.add_argument("--clock", choices=CLOCKS, default="wall", help="cpu: this process's CPU time (shared cores)")
     args = parser.parse_args()
+    clock = CLOCKS[args.clock]
     torch.set_num_threads(args.threads)
 
     best = {"rewardpipe": 0.0, "plain": 0.0}
     with tempfile.TemporaryDirectory() as tmp:
         for repeat in range(args.repeats):
             cfg = ppo_config(args.task, args.num_envs, (args.warmup + args.batches) * 2048, f"{tmp}/run{repeat}")
-            best["rewardpipe"] = max(best["rewardpipe"], rewardpipe_ppo(cfg, args.warmup, args.batches))
-            best["plain"] = max(best["plain"], plain_ppo(cfg, args.warmup, args.batches))
+            best["rewardpipe"] = max(best["rewardpipe"], rewardpipe_ppo(cfg, args.warmup, args.batches, clock))
+            best["plain"] = max(best["plain"], plain_ppo(cfg, args.warmup, args.batches, clock))
 
     ratio = best["rewardpipe"] / best["plain"]
     print(f"task {args.task}, {args.num_envs} envs, {args.batches} batches of 2048 frames after {args.warmup} "
-          f"warm-up, best of {args.repeats}, {args.threads} torch thread(s)")
+          f"warm-up, best of {args.repeats}, {args.threads} torch thread(s), {args.clock} clock")
     print(f"{'PPO training (collection + GAE + 10 x 32 updates)':52s} {'frames/s':>9s} {'vs plain':>9s}")
     print(f"{'rewardpipe (TorchRL Collector, ClipPPOLoss, Trainer)':52s} {best['rewardpipe']:9.0f} {ratio:8.2f}x")
     print(f"{'plain single-file PyTorch loop (CleanRL-style)':52s} {best['plain']:9.0f} {1.0:8.2f}x")
     print(json.dumps({
-        "task": args.task, "num_envs": args.num_envs, "batches": args.batches, "threads": args.threads,
+        "task": args.task, "num_envs": args.num_envs, "batches": args.batches, "threads": args.threads, "clock": args.clock,
         "rewardpipe_fps": round(best["rewardpipe"]), "plain_fps": round(best["plain"]),
         "ratio": round(ratio, 3), "target_ge_1.0x": ratio >= 1.0,
     }))

@@ -14,7 +14,7 @@ import json
 import tempfile
 
 import torch
-from common import collector_frames_per_second
+from common import CLOCKS, collector_frames_per_second
 
 from pipeline.data import collect_episodes
 from pipeline.envs import OBS_DIM, make_batched_env
@@ -22,11 +22,11 @@ from pipeline.planners import MeanPath, Retrieval, SequenceModel, episode_states
 from transforms import SubgoalReward
 
 
-def seconds_per_frame(task: str, num_envs: int, frames: int, transform: SubgoalReward | None) -> float:
+def seconds_per_frame(task: str, num_envs: int, frames: int, transform: SubgoalReward | None, clock) -> float:
     env = make_batched_env(task, num_envs, seed=0)
     if transform is not None:
         env = env.append_transform(transform)
-    return 1.0 / collector_frames_per_second(env, frames, num_envs * 50)
+    return 1.0 / collector_frames_per_second(env, frames, num_envs * 50, clock)
 
 
 def main() -> None:
@@ -36,6 +36,7 @@ def main() -> None:
     parser.add_argument("--demos", type=int, default=10)
     parser.add_argument("--frames", type=int, default=6400)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--clock", choices=CLOCKS, default="wall", help="cpu: this process's CPU time (shared cores)")
     args = parser.parse_args()
     torch.set_num_threads(1)
 
@@ -54,14 +55,14 @@ def main() -> None:
     for _ in range(args.repeats):
         for name, planner in rows.items():
             transform = None if planner is None else SubgoalReward(planner)
-            best[name] = min(best[name], seconds_per_frame(args.task, args.num_envs, args.frames, transform))
+            best[name] = min(best[name], seconds_per_frame(args.task, args.num_envs, args.frames, transform, CLOCKS[args.clock]))
 
     base = best["no transform"]
-    print(f"task {args.task}, {args.num_envs} envs, {args.demos} demos, {args.frames} frames, best of {args.repeats}")
+    print(f"task {args.task}, {args.num_envs} envs, {args.demos} demos, {args.frames} frames, best of {args.repeats}, {args.clock} clock")
     print(f"{'SubgoalReward planner':28s} {'us/frame':>9s} {'overhead':>9s}")
     for name, value in best.items():
         print(f"{name:28s} {value * 1e6:9.1f} {value / base - 1:8.1%}")
-    summary = {"task": args.task, "num_envs": args.num_envs, "demos": args.demos, "base_us_per_frame": round(base * 1e6, 1)}
+    summary = {"task": args.task, "num_envs": args.num_envs, "demos": args.demos, "base_us_per_frame": round(base * 1e6, 1), "clock": args.clock}
     summary |= {f"overhead_{name.split(' (')[0].replace(' ', '_')}": round(best[name] / base - 1, 4) for name in planners}
     summary["target_le_5pct_mean_path_and_retrieval"] = max(summary["overhead_mean_path"], summary["overhead_retrieval"]) <= 0.05
     print(json.dumps(summary))

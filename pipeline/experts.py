@@ -17,7 +17,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from pipeline.envs import ACTION_DIM, GOAL_SLICE, NUM_GOALS, OBS_DIM, TASKS, check_task, goal_positions
 
-__all__ = ["POLICY_LABELS", "expert_policy_class", "ScriptedExpert", "make_behaviour_policy"]
+__all__ = ["POLICY_LABELS", "expert_policy_class", "ScriptedExpert", "BehaviourMix", "make_behaviour_policy"]
 
 POLICY_LABELS: tuple[str, ...] = ("expert", "expert_other_goal", "other_task_expert", "random")
 
@@ -84,9 +84,8 @@ class ScriptedExpert(TensorDictModuleBase):
         self._rng = np.random.default_rng(seed)
         self._acting_goal = None
 
-    def _goals_to_act_for(self, tensordict: TensorDictBase, num_rows: int) -> np.ndarray:
-        true_goal = tensordict["goal_index"].reshape(num_rows).numpy()
-        fresh = tensordict["is_init"].reshape(num_rows).numpy()
+    def _goals_to_act_for(self, true_goal: np.ndarray, fresh: np.ndarray) -> np.ndarray:
+        num_rows = true_goal.shape[0]
         if self._acting_goal is None or self._acting_goal.shape[0] != num_rows:
             self._acting_goal = np.full(num_rows, -1)
             fresh = np.ones(num_rows, dtype=bool)
@@ -94,26 +93,80 @@ class ScriptedExpert(TensorDictModuleBase):
         self._acting_goal = np.where(fresh, (true_goal + offsets) % NUM_GOALS, self._acting_goal)
         return self.other_goals[self._acting_goal]
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        observation = tensordict["observation"]
-        batch_shape = observation.shape[:-1]
-        rows = observation.reshape(-1, OBS_DIM).detach().cpu().double().numpy()
+    def act(self, rows: np.ndarray, goal_index: np.ndarray | None = None, is_init: np.ndarray | None = None,
+            draw_rows: int | None = None) -> np.ndarray:
+        """Actions ``[R, 4]`` for float64 observations ``[R, 39]`` (``goal_index``, ``is_init``: ``[R]``).
+
+        ``draw_rows >= R`` draws the random streams as for that many rows and keeps the first
+        ``R``: a dataset shard of fewer episodes than ``num_envs`` used to step ``num_envs``
+        rows, and its data stays the same without stepping the unused ones.
+        """
         num_rows = rows.shape[0]
-        if self.epsilon < 1.0:
-            if self.other_goals is not None:
-                rows = rows.copy()
-                rows[:, GOAL_SLICE] = self._goals_to_act_for(tensordict, num_rows)
-            actions = np.stack([self.expert.get_action(row) for row in rows]).astype(np.float64)
-            if self.action_noise_std > 0:
-                actions += self._rng.normal(0.0, self.action_noise_std, size=actions.shape)
-            if self.epsilon > 0:
-                explore = self._rng.random(num_rows) < self.epsilon
-                actions[explore] = self._rng.uniform(-1.0, 1.0, size=(int(explore.sum()), ACTION_DIM))
-        else:
-            actions = self._rng.uniform(-1.0, 1.0, size=(num_rows, ACTION_DIM))
-        actions = np.clip(actions, -1.0, 1.0)
-        tensordict.set("action", torch.as_tensor(actions, dtype=observation.dtype).reshape(*batch_shape, ACTION_DIM))
-        return tensordict
+        draws = num_rows if draw_rows is None else draw_rows
+        if self.epsilon >= 1.0:
+            return self._rng.uniform(-1.0, 1.0, size=(draws, ACTION_DIM))[:num_rows]
+        if self.other_goals is not None:
+            pad = draws - num_rows
+            rows = rows.copy()
+            rows[:, GOAL_SLICE] = self._goals_to_act_for(
+                np.concatenate([goal_index, np.zeros(pad, dtype=goal_index.dtype)]),
+                np.concatenate([is_init, np.ones(pad, dtype=bool)]),
+            )[:num_rows]
+        actions = np.stack([self.expert.get_action(row) for row in rows]).astype(np.float64)
+        if self.action_noise_std > 0:
+            actions += self._rng.normal(0.0, self.action_noise_std, size=(draws, ACTION_DIM))[:num_rows]
+        if self.epsilon > 0:
+            explore = self._rng.random(draws) < self.epsilon
+            random_actions = self._rng.uniform(-1.0, 1.0, size=(int(explore.sum()), ACTION_DIM))
+            actions[explore[:num_rows]] = random_actions[: int(explore[:num_rows].sum())]
+        return np.clip(actions, -1.0, 1.0)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return _act_on_rows(tensordict, [(self, 0, None, None)], self.other_goals is not None)
+
+
+def _act_on_rows(tensordict: TensorDictBase, groups: list, reads_goals: bool) -> TensorDictBase:
+    """Write ``action``: each ``(policy, start, stop, draw_rows)`` acts on its rows of the flattened batch."""
+    observation = tensordict["observation"]
+    batch_shape = observation.shape[:-1]
+    rows = observation.reshape(-1, OBS_DIM).detach().cpu().double().numpy()
+    goal_index = is_init = None
+    if reads_goals:
+        goal_index = tensordict["goal_index"].reshape(-1).numpy()
+        is_init = tensordict["is_init"].reshape(-1).numpy()
+    actions = np.empty((rows.shape[0], ACTION_DIM))
+    for policy, start, stop, draw_rows in groups:
+        part = slice(start, stop)
+        actions[part] = policy.act(rows[part], None if goal_index is None else goal_index[part],
+                                   None if is_init is None else is_init[part], draw_rows)
+    tensordict.set("action", torch.as_tensor(actions, dtype=observation.dtype).reshape(*batch_shape, ACTION_DIM))
+    return tensordict
+
+
+class BehaviourMix(TensorDictModuleBase):
+    """Consecutive row groups of one batch, each acting with its own behaviour policy.
+
+    Lets one batched rollout hold several dataset shards (e.g. expert, other-goal and
+    random episodes side by side) while every shard keeps its own policy and random
+    streams, so the data is the same as one rollout per shard. ``groups`` is a list of
+    ``(policy, rows, draw_rows)``; :meth:`set_groups` swaps them between rollouts.
+    """
+
+    def __init__(self, groups: list[tuple[ScriptedExpert, int, int]] = ()):
+        super().__init__()
+        self.in_keys = ["observation", "goal_index", "is_init"]
+        self.out_keys = ["action"]
+        self.set_groups(groups)
+
+    def set_groups(self, groups: list[tuple[ScriptedExpert, int, int]]) -> None:
+        self._groups, start = [], 0
+        for policy, rows, draw_rows in groups:
+            self._groups.append((policy, start, start + rows, draw_rows))
+            start += rows
+        self._reads_goals = any(policy.other_goals is not None for policy, *_ in self._groups)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return _act_on_rows(tensordict, self._groups, self._reads_goals)
 
 
 def make_behaviour_policy(

@@ -135,3 +135,13 @@ def test_zero_count_labels_do_not_change_the_settings(dataset):
     """The CLI lists every label (zeros included); the same episodes must resume, not be refused."""
     again = _collect(dataset.root, policy_mix={**MIX, "expert_other_goal": 0, "other_task_expert": 0})
     assert again.metadata["policy_mix"] == MIX and again.num_episodes == 5
+
+
+def test_shards_stepped_together_or_alone_give_the_same_bytes(dataset, tmp_path, monkeypatch):
+    """Packing shards into one rollout (envs kept across datasets) must not change the data."""
+    monkeypatch.setattr(collect_module, "ROLLOUT_ENVS", 1)  # one shard per rollout
+    alone = _collect(tmp_path / "alone", policy_mix={**MIX, "expert_other_goal": 2}, action_noise_std=0.1, goal_index=4)
+    monkeypatch.setattr(collect_module, "ROLLOUT_ENVS", 20)
+    together = _collect(tmp_path / "together", policy_mix={**MIX, "expert_other_goal": 2}, action_noise_std=0.1, goal_index=4)
+    assert (alone.episodes() == together.episodes()).all()
+    assert (_collect(tmp_path / "again").episodes() == dataset.episodes()).all()  # random goals on the reused envs

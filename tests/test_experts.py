@@ -5,7 +5,7 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 
 from pipeline.envs import GOAL_SLICE, TASKS, goal_positions, make_batched_env
-from pipeline.experts import POLICY_LABELS, ScriptedExpert, expert_policy_class, make_behaviour_policy
+from pipeline.experts import POLICY_LABELS, BehaviourMix, ScriptedExpert, expert_policy_class, make_behaviour_policy
 
 
 def test_every_task_has_an_expert():
@@ -99,3 +99,20 @@ def test_behaviour_policies_by_label():
         make_behaviour_policy("other_task_expert", "reach-v3", other_task="reach-v3")
     with pytest.raises(ValueError, match=r"epsilon must be in \[0, 1\], got 2"):
         ScriptedExpert("reach-v3", epsilon=2)
+
+
+def test_behaviour_mix_rows_act_as_their_own_policies_with_padded_streams():
+    """A shard of 2 episodes in a 5-row plan keeps the streams of 5 rows (draw_rows) without stepping 3."""
+    obs = _observations(n=7)
+    batch = _batch(obs, goal_index=3)
+    policies = lambda: [  # noqa: E731
+        (make_behaviour_policy("expert_other_goal", "drawer-open-v3", seed=1, action_noise_std=0.1, epsilon=0.3), 5, 5),
+        (make_behaviour_policy("random", "drawer-open-v3", seed=2), 2, 5),
+    ]
+    mixed = BehaviourMix(policies())
+    alone = [policy for policy, *_ in policies()]
+    for _ in range(3):  # the streams stay in step over several calls
+        actions = mixed(batch.clone())["action"]
+        torch.testing.assert_close(actions[:5], alone[0](batch[:5].clone())["action"], rtol=0, atol=0)
+        padded = _batch(np.concatenate([obs[5:], obs[:3]]), goal_index=3)
+        torch.testing.assert_close(actions[5:], alone[1](padded)["action"][:2], rtol=0, atol=0)

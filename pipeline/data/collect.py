@@ -1,22 +1,38 @@
 """Collect episodes of behaviour policies into a sharded memmap dataset, resumably.
 
-The work is cut into shards of at most ``num_envs`` episodes (one batched rollout each).
-Shard ``i`` seeds the envs and the policy with a seed derived from ``(seed, i)``, so a
-collection that was killed and resumed writes the same data as one that was not, and
-loses at most the episodes in flight.
+The work is cut into shards of at most ``num_envs`` episodes. Shard ``i`` seeds its envs
+(row ``j`` with ``shard_seed(seed, i) + j``) and its policy with a seed derived from
+``(seed, i)``, so a collection that was killed and resumed writes the same data as one
+that was not, and loses at most the episodes in flight.
+
+Speed. Several shards are stepped as one batched rollout (up to :data:`ROLLOUT_ENVS`
+episodes side by side, each shard's rows acting with its own policy through
+:class:`~pipeline.experts.BehaviourMix`), and the batched env with its Collector is kept
+per process and re-targeted to the next dataset's goal variations instead of being
+rebuilt (and the pool's envs copy one compiled MuJoCo model): TorchRL's cost per batched
+step and MuJoCo's model loading (~0.13 s per env) are paid once for many episodes. The
+data is the same as one rollout per shard on fresh envs (rows are reset with their shard's
+seeds, and a Meta-World reset does not depend on the env's past; checked byte for byte
+against goal shards built one rollout per shard).
 """
 from __future__ import annotations
 
+import contextlib
+import copy
+import math
 import os
 import shutil
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+import gymnasium as gym
+import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyMemmapStorage, ReplayBuffer
+from torchrl.envs import TransformedEnv
 from tqdm import tqdm
 
 from pipeline.data.episodes import (
@@ -30,10 +46,22 @@ from pipeline.data.episodes import (
     read_metadata,
 )
 from pipeline.io import write_json_atomic
-from pipeline.envs import MAX_EPISODE_STEPS, check_task, make_batched_env
-from pipeline.experts import POLICY_LABELS, make_behaviour_policy
+from pipeline.envs import (
+    MAX_EPISODE_STEPS,
+    _goal_variations,
+    _standard_transforms,
+    _wrap,
+    check_task,
+    make_batched_env,
+    make_gym_env,
+)
+from pipeline.experts import POLICY_LABELS, BehaviourMix, make_behaviour_policy
 
-__all__ = ["collect_episodes", "shard_plan", "shard_seed"]
+__all__ = ["ROLLOUT_ENVS", "collect_episodes", "shard_plan", "shard_seed"]
+
+#: Episodes stepped side by side in one rollout (whole shards, at least one shard); 52 (a
+#: whole preference-set goal shard) measured no faster.
+ROLLOUT_ENVS = 20
 
 _PACKAGES = ("rewardpipe", "torch", "torchrl", "tensordict", "gymnasium", "metaworld", "mujoco", "numpy")
 
@@ -122,6 +150,117 @@ def _select_steps(batch: TensorDict, episodes: int, first_episode: int, label_in
     return steps
 
 
+def _pack(shards: list[dict], max_envs: int) -> list[list[dict]]:
+    """Consecutive shards in groups of at most ``max_envs`` episodes (a bigger shard goes alone)."""
+    groups, episodes = [], max_envs
+    for shard in shards:
+        if episodes + shard["episodes"] > max_envs:
+            groups.append([])
+            episodes = 0
+        groups[-1].append(shard)
+        episodes += shard["episodes"]
+    return groups
+
+
+class _BatchedRollout:
+    """``rows`` pooled gym envs of one task as a batched env, its Collector and a :class:`BehaviourMix`."""
+
+    def __init__(self, gym_envs: list, max_episode_steps: int):
+        vector = gym.vector.SyncVectorEnv([lambda env=env: env for env in gym_envs],
+                                          autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+        self.shape = (len(gym_envs), max_episode_steps)
+        self.env = TransformedEnv(_wrap(vector, (len(gym_envs),), gym_envs[0]), _standard_transforms())
+        self.policy = BehaviourMix()
+        self.collector = Collector(self.env, self.policy, frames_per_batch=math.prod(self.shape), total_frames=-1)
+        self.batches = iter(self.collector)
+        self._fake = self.env.fake_tensordict()
+
+    def run(self, task: str, seed: int, goal_index: int | None, policies: list, row_seeds: list[int]) -> TensorDict:
+        """One episode per row: the goal variations of ``seed`` (as ``make_gym_env``), rows reset with ``row_seeds``."""
+        for gym_env in self.env.base_env._env.envs:  # the GoalVariation wrappers
+            gym_env.tasks = list(_goal_variations(task, seed))
+            gym_env.fixed_goal = goal_index
+            gym_env.goal_index = 0 if goal_index is None else goal_index
+        self.policy.set_groups(policies)
+        self.policy(self._fake.clone())  # a new Collector per shard ran its policy once: the streams start one step in
+        self.collector.reset(seed=row_seeds)
+        if goal_index is None:  # one rollout per shard on fresh envs drew each episode's goal at its third reset
+            self.collector.reset()
+            self.collector.reset()
+        return next(self.batches).reshape(*self.shape)
+
+
+@contextlib.contextmanager
+def _compiled_once():
+    """Envs built inside share one MuJoCo compilation per model file and get copies of it.
+
+    Compiling a Meta-World XML takes ~0.13 s per env, a copy of the compiled model ~0.01 s;
+    the copy is the same model (envs then change their own copy, as they would a fresh one).
+    """
+    compile_model = mujoco.MjModel.from_xml_path
+    compiled = {}
+
+    def copy_of_compiled(path, *args, **kwargs):
+        key = (str(path), args, tuple(sorted(kwargs.items())))
+        if key not in compiled:
+            compiled[key] = compile_model(path, *args, **kwargs)
+        return copy.copy(compiled[key])
+
+    mujoco.MjModel.from_xml_path = copy_of_compiled
+    try:
+        yield
+    finally:
+        mujoco.MjModel.from_xml_path = compile_model
+
+
+class _EnvPool:
+    """This process's gym envs of one task, built once and shared by rollouts of any width."""
+
+    def __init__(self, task: str, max_episode_steps: int):
+        self.key = (task, max_episode_steps)
+        self.gym_envs: list = []
+        self.rollouts: dict[int, _BatchedRollout] = {}
+
+    def rollout(self, rows: int) -> _BatchedRollout:
+        with _compiled_once():
+            while len(self.gym_envs) < rows:
+                self.gym_envs.append(make_gym_env(self.key[0], goal_index=0, max_episode_steps=self.key[1]))
+        if rows not in self.rollouts:
+            self.rollouts[rows] = _BatchedRollout(self.gym_envs[:rows], self.key[1])
+        return self.rollouts[rows]
+
+    def close(self) -> None:
+        for rollout in self.rollouts.values():
+            rollout.collector.shutdown(close_env=False)
+        for env in self.gym_envs:
+            env.close()
+
+
+_pool: _EnvPool | None = None
+
+
+def _batched_rollout(task: str, rows: int, max_episode_steps: int) -> _BatchedRollout:
+    """A rollout of ``rows`` envs from this process's pool (rebuilt when the task changes)."""
+    global _pool
+    if _pool is None or _pool.key != (task, max_episode_steps):
+        if _pool is not None:
+            _pool.close()
+        _pool = _EnvPool(task, max_episode_steps)
+    return _pool.rollout(rows)
+
+
+def _store(root: Path, metadata: dict, shards: list[dict], batch: TensorDict, bar) -> None:
+    """Write each shard's rows of ``batch`` (consecutive, ``episodes`` rows each), listing it when it is in place."""
+    start = 0
+    for shard in shards:
+        steps = _select_steps(batch[start:], shard["episodes"], shard["first_episode"], POLICY_LABELS.index(shard["policy"]))
+        _write_shard(steps, root / SHARDS / shard["name"])
+        metadata["shards"].append(shard)
+        write_json_atomic(root / METADATA, metadata)
+        bar.update(shard["episodes"])
+        start += shard["episodes"]
+
+
 def collect_episodes(
     out: str | os.PathLike,
     task: str,
@@ -143,7 +282,8 @@ def collect_episodes(
         policy_mix: episodes per behaviour label (:data:`pipeline.experts.POLICY_LABELS`),
             e.g. ``{"expert": 15, "expert_other_goal": 25, "other_task_expert": 10}``.
         seed: the data's seed; the same seed gives the same episodes.
-        num_envs: episodes stepped together (and the shard size).
+        num_envs: the shard size (as many rows stepped per shard; shards are packed into
+            rollouts of up to :data:`ROLLOUT_ENVS` episodes).
         num_workers: processes the envs are spread over.
         goal_index: a fixed goal variation, or ``None`` for a random one per episode.
         action_noise_std, epsilon: Gaussian action noise and epsilon-random actions.
@@ -162,22 +302,28 @@ def collect_episodes(
     todo = [shard for shard in plan if shard["name"] not in done]
     bar = tqdm(total=sum(s["episodes"] for s in plan), initial=sum(s["episodes"] for s in plan if s["name"] in done),
                desc=f"collect {task}", unit="episode", disable=not progress)
-    if todo:
+    if num_workers > 1 and todo:  # a ParallelEnv: one shard per rollout, seeded as a whole
         env = make_batched_env(task, num_envs, seed, goal_index, num_workers, max_episode_steps)
-        frames = num_envs * max_episode_steps
         for shard in todo:
             index = int(shard["name"])
             policy = make_behaviour_policy(shard["policy"], task, shard_seed(seed, index), action_noise_std, epsilon)
             env.set_seed(shard_seed(seed, index))
+            frames = num_envs * max_episode_steps
             collector = Collector(env, policy, frames_per_batch=frames, total_frames=frames, reset_at_each_iter=True)
             batch = next(iter(collector)).reshape(num_envs, max_episode_steps)
             collector.shutdown(close_env=False)
-            steps = _select_steps(batch, shard["episodes"], shard["first_episode"], POLICY_LABELS.index(shard["policy"]))
-            _write_shard(steps, root / SHARDS / shard["name"])
-            metadata["shards"].append(shard)
-            write_json_atomic(root / METADATA, metadata)
-            bar.update(shard["episodes"])
+            _store(root, metadata, [shard], batch, bar)
         env.close()
+    for group in _pack(todo if num_workers == 1 else [], ROLLOUT_ENVS):
+        rollout = _batched_rollout(task, sum(shard["episodes"] for shard in group), max_episode_steps)
+        policies = [
+            (make_behaviour_policy(shard["policy"], task, shard_seed(seed, int(shard["name"])), action_noise_std, epsilon),
+             shard["episodes"], num_envs)
+            for shard in group
+        ]
+        seeds = [shard_seed(seed, int(shard["name"])) + row for shard in group for row in range(shard["episodes"])]
+        batch = rollout.run(task, seed, goal_index, policies, seeds)
+        _store(root, metadata, group, batch, bar)
     bar.close()
     metadata["complete"] = True
     write_json_atomic(root / METADATA, metadata)

@@ -168,7 +168,8 @@ class DemoPlanner(Planner):
     positions of squared Euclidean distances, demo windows being padded at the start with
     the demo's first state (:func:`window_indices`). One call compares every history with
     every demo window at once: ``B * H * N * T`` floats, about 80 MB for 2,000 histories
-    against 10 demos of 500 states, so relabel long trajectories in pieces.
+    against 10 demos of 500 states, so relabel long trajectories in pieces (and with
+    hundreds of demos, search a time window: see :class:`~pipeline.planners.MeanPath`).
 
     Args:
         demos (torch.Tensor): ``[N, T, D]`` demonstration states.
@@ -185,10 +186,18 @@ class DemoPlanner(Planner):
         self.register_load_state_dict_post_hook(lambda module, _: module._refresh_search_cache())
 
     def _refresh_search_cache(self) -> None:
-        """Normalised demo states and their squared norms, computed once, not per step."""
+        """Normalised demo states ``[D, N * T]`` and their squared norms, computed once, not per step."""
         flat = self.normalize(self.demos).reshape(-1, self.state_dim)
         self.register_buffer("_flat_demos_t", flat.T.contiguous(), persistent=False)
         self.register_buffer("_flat_demo_sq_norms", flat.square().sum(-1), persistent=False)
+        # Searches over a time range (MeanPath's time_window) read a time-major [T, N, D] copy.
+        time_major = self.normalize(self.demos).transpose(0, 1).contiguous() if self._searches_time_ranges else None
+        self.register_buffer("_time_major", time_major, persistent=False)
+        self.register_buffer("_time_major_sq_norms", None if time_major is None else time_major.square().sum(-1),
+                             persistent=False)
+
+    #: whether searches are restricted to time ranges (then a time-major copy is kept).
+    _searches_time_ranges = False
 
     @classmethod
     def from_episodes(cls, episodes: TensorDictBase, **kwargs) -> DemoPlanner:
@@ -205,18 +214,32 @@ class DemoPlanner(Planner):
         """``T``, the number of states per demonstration."""
         return self.demos.shape[1]
 
-    def _window_distances(self, history: torch.Tensor) -> torch.Tensor:
-        """``[B, N, T]`` squared distance of each ``[B, H, D]`` history to each demo window."""
-        batch, length = history.shape[0], self.demo_length
+    def _window_distances(self, history: torch.Tensor, start: int = 0, stop: int | None = None) -> torch.Tensor:
+        """``[B, N, stop - start]`` squared distance of each ``[B, H, D]`` history to the demo
+        windows ending at times ``start, ..., stop - 1`` (all times by default)."""
+        batch, stop = history.shape[0], self.demo_length if stop is None else stop
+        first = max(0, start - self.history_length + 1)  # the windows reach back H - 1 states
         queries = self.normalize(history).reshape(-1, self.state_dim)
+        time_major = (first, stop) != (0, self.demo_length) and self._time_major is not None
+        if time_major:  # a range of times is one contiguous block of the time-major copy
+            demos_t = self._time_major[first:stop].reshape(-1, self.state_dim).T
+            sq_norms = self._time_major_sq_norms[first:stop].reshape(-1)
+        else:
+            demos_t, sq_norms = self._flat_demos_t, self._flat_demo_sq_norms
+            if (first, stop) != (0, self.demo_length):
+                demos_t = demos_t.view(self.state_dim, self.num_demos, -1)[:, :, first:stop].reshape(self.state_dim, -1)
+                sq_norms = sq_norms.view(self.num_demos, -1)[:, first:stop].reshape(-1)
         # |q - d|^2 = |q|^2 + |d|^2 - 2 q.d as one matrix product (the cost of a step).
-        per_state = torch.addmm(self._flat_demo_sq_norms, queries, self._flat_demos_t, alpha=-2.0)
+        per_state = torch.addmm(sq_norms, queries, demos_t, alpha=-2.0)
         per_state = per_state.add_(queries.square().sum(-1, keepdim=True)).clamp_min_(0.0)
-        per_state = per_state.reshape(batch, self.history_length, self.num_demos, length)
+        if time_major:
+            per_state = per_state.reshape(batch, self.history_length, stop - first, self.num_demos).transpose(-1, -2)
+        else:
+            per_state = per_state.reshape(batch, self.history_length, self.num_demos, stop - first)
         if self.history_length == 1:
             return per_state[:, 0]
-        index = self._windows.T.reshape(1, self.history_length, 1, length)
-        return per_state.gather(-1, index.expand_as(per_state)).sum(1)
+        index = (self._windows[start:stop] - first).T.reshape(1, self.history_length, 1, stop - start)
+        return per_state.gather(-1, index.expand(batch, -1, self.num_demos, -1)).sum(1)
 
     def _successor_states(self, demo: torch.Tensor, time: torch.Tensor) -> torch.Tensor:
         """``[..., k, D]`` states that follow ``demos[demo, time]`` (same-shape index tensors)."""

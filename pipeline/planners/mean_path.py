@@ -23,6 +23,12 @@ class MeanPath(DemoPlanner):
        demo stays where it ended);
     3. average over the ``N`` demos.
 
+    Cost per step: a search over all ``N * T`` demo states (16 envs x 400 demos of 501 states:
+    ~11 ms of CPU). With ``time_window=w`` only the times within ``w`` of the batch's steps are
+    compared (one contiguous block of a time-major copy of the demos, twice the memory), which
+    for a batch of envs in step is ``2w + 1`` of the ``T`` times: ~2 ms at ``w=10``. Many demos
+    call for a time window.
+
     Args:
         demos (torch.Tensor): ``[N, T, D]`` demonstration states.
         horizon (int, optional): ``k``, in ``[1, T)``. Defaults to 1.
@@ -51,15 +57,25 @@ class MeanPath(DemoPlanner):
             raise ValueError(f"time_window must be a non-negative int or None, got {time_window!r}")
         self.time_window = time_window
         self.uses_step = time_window is not None
+        if time_window is not None:
+            self._searches_time_ranges = True
+            self._refresh_search_cache()
 
     def _predict(self, history: torch.Tensor, step: torch.Tensor | None) -> torch.Tensor:
-        distances = self._window_distances(history)
+        start, stop = 0, self.demo_length
         if self.time_window is not None:
-            times = torch.arange(self.demo_length, device=history.device)
-            centre = step.clamp(0, self.demo_length - 1)[:, None]
-            outside = (times - centre).abs() > self.time_window
+            centre = step.clamp(0, self.demo_length - 1)
+            # Only the times some history may align to are compared: with a batch of envs in
+            # step (Meta-World's fixed-length episodes), 2w + 1 of the T times.
+            start = max(0, int(centre.min()) - self.time_window)
+            stop = min(self.demo_length, int(centre.max()) + self.time_window + 1)
+        distances = self._window_distances(history, start, stop)
+        if self.time_window is not None:
+            times = torch.arange(start, stop, device=history.device)
+            outside = (times - centre[:, None]).abs() > self.time_window
             distances = distances.masked_fill(outside[:, None, :], float("inf"))
-        nearest_time = distances.argmin(-1)
+        # numpy's argmin: the same first-minimum rule, ~50x faster than torch's here (CPU, [B, N, T]).
+        nearest_time = torch.from_numpy(distances.detach().cpu().numpy().argmin(-1)).to(history.device) + start
         demo = torch.arange(self.num_demos, device=history.device).expand_as(nearest_time)
         return self._successor_states(demo, nearest_time).mean(1)
 
