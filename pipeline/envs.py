@@ -81,7 +81,7 @@ def check_task(task: str) -> str:
         >>> check_task("drawer-opn-v3")
         Traceback (most recent call last):
         ...
-        ValueError: unknown task 'drawer-opn-v3'; close matches: drawer-open-v3, drawer-close-v3 (all 50 v3 tasks: pipeline.envs.TASKS)
+        ValueError: unknown task 'drawer-opn-v3'; close matches: drawer-open-v3, drawer-close-v3, door-open-v3 (all 50 v3 tasks: pipeline.envs.TASKS)
     """
     if task in TASKS:
         return task
