@@ -13,6 +13,7 @@ progress: true            # progress bar
 
 env:
   task: window-open-v3    # Meta-World v3 task name (pipeline.envs.TASKS)
+  tasks: null            # a multi-task run: a list of tasks (then task is unused), num_envs split evenly, one-hot id appended (experiment/multitask.yaml)
   num_envs: 4             # envs stepped as one batch (CleanRL: 1); 4 x 512 steps: every batch holds whole episodes
                           # (collection here: 4 envs 1.7k, 8 2.7k, 16 3.3k frames/s, but 8+ split episodes across batches)
   num_workers: 1          # processes the envs are spread over (must divide num_envs)

@@ -74,6 +74,7 @@ class PPOEnvConfig:
     """``env`` section of :class:`TrainPPOConfig`."""
 
     task: str = MISSING
+    tasks: Optional[List[str]] = None  # a multi-task run (then ``task`` is unused)
     num_envs: int = MISSING
     num_workers: int = MISSING
     max_episode_steps: int = MISSING
@@ -228,6 +229,27 @@ class TrainCheckpointConfig:
     keep_last: int = MISSING
 
 
+def _check_multitask(env: PPOEnvConfig, eval_episodes: int) -> None:
+    """``env.tasks``: known tasks, each once; envs, workers and evaluation episodes split evenly over them."""
+    tasks = list(env.tasks)
+    if not tasks:
+        raise ValueError("env.tasks must list at least one task (or be null: the single task env.task), got []")
+    for task in tasks:
+        try:
+            check_task(task)
+        except ValueError as error:
+            raise ValueError(f"env.tasks: {error}") from None
+    repeated = sorted({task for task in tasks if tasks.count(task) > 1})
+    if repeated:
+        raise ValueError(f"env.tasks must name each task once, got {', '.join(repeated)} more than once")
+    n = len(tasks)
+    for name, value in (("env.num_envs", env.num_envs), ("eval.num_episodes", eval_episodes)):
+        if value < 1 or value % n:
+            raise ValueError(f"{name}={value} must be a positive multiple of the {n} tasks of env.tasks")
+    if env.num_workers not in (1, n):
+        raise ValueError(f"env.num_workers={env.num_workers} must be 1 or {n} (one process per task of env.tasks)")
+
+
 @dataclass
 class TrainPPOConfig:
     """``rewardpipe train`` (configs/train.yaml -> configs/train_ppo.yaml)."""
@@ -255,6 +277,8 @@ class TrainPPOConfig:
 
         env, collector, optim = self.env, self.collector, self.optim
         check_task(env.task)
+        if env.tasks is not None:
+            _check_multitask(env, self.eval.num_episodes)
         check_reward_kind(self.reward.kind)
         if self.reward.kind == "preference":
             raise ValueError("reward.kind=preference is SAC's: rewardpipe train learner=sac reward.kind=preference ...")

@@ -36,6 +36,7 @@ from torchrl.envs import (
     InitTracker,
     ParallelEnv,
     RewardSum,
+    SerialEnv,
     StepCounter,
     TransformedEnv,
 )
@@ -58,6 +59,7 @@ __all__ = [
     "make_gym_env",
     "make_env",
     "make_batched_env",
+    "make_multitask_env",
     "goal_positions",
 ]
 
@@ -241,10 +243,11 @@ def _observation_bounds(gym_env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
-def _wrap(gym_env: gym.Env, batch_size: Sequence[int], bounds_from: gym.Env, record_state: bool = False) -> GymWrapper:
+def _wrap(gym_env: gym.Env, batch_size: Sequence[int], bounds_from: gym.Env, record_state: bool = False,
+          bounds: tuple[np.ndarray, np.ndarray] | None = None) -> GymWrapper:
     env = GymWrapper(gym_env)
     env.set_info_dict_reader(MetaWorldInfoReader(batch_size, mujoco_state(bounds_from).size if record_state else 0))
-    low, high = _observation_bounds(bounds_from)
+    low, high = _observation_bounds(bounds_from) if bounds is None else bounds
     shape = (*batch_size, OBS_DIM)
     spec = env.observation_spec.clone()
     spec["observation"] = Bounded(
@@ -290,12 +293,12 @@ def make_env(
 
 
 def _vector_env(task: str, num_envs: int, seed: int, goal_index: int | None, max_episode_steps: int,
-                record_state: bool = False) -> GymWrapper:
+                record_state: bool = False, bounds: tuple[np.ndarray, np.ndarray] | None = None) -> GymWrapper:
     # All sub-envs share the goal variations of ``seed``; the vector env's reset(seed)
     # seeds sub-env i with seed + i, so each draws its own sequence of goals.
     fns = [lambda: make_gym_env(task, seed, goal_index, max_episode_steps, record_state=record_state)] * num_envs
     vector = gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED)
-    return _wrap(vector, (num_envs,), vector.envs[0], record_state)
+    return _wrap(vector, (num_envs,), vector.envs[0], record_state, bounds)
 
 
 def make_batched_env(
@@ -330,6 +333,59 @@ def make_batched_env(
             mp_start_method="spawn",
         )
     env = TransformedEnv(base, _standard_transforms())
+    env.set_seed(seed)
+    return env
+
+
+@functools.lru_cache(maxsize=64)
+def _task_bounds(task: str) -> tuple[np.ndarray, np.ndarray]:
+    """The task's true observation bounds, read from a bare env of the task (~0.8 s, cached)."""
+    env = metaworld.ALL_V3_ENVIRONMENTS[task]()
+    bounds = _observation_bounds(env)
+    env.close()
+    return bounds
+
+
+def _task_env(task: str, task_index: int, num_tasks: int, num_envs: int, seed: int, max_episode_steps: int,
+              bounds: tuple[np.ndarray, np.ndarray]) -> TransformedEnv:
+    """One task's vector env with its one-hot id appended (a module-level function: ParallelEnv pickles it)."""
+    from transforms.task_onehot import TaskOneHot  # transforms import the planners, which import this module
+
+    env = _vector_env(task, num_envs, seed, None, max_episode_steps, bounds=bounds)
+    return TransformedEnv(env, TaskOneHot(task_index, num_tasks))
+
+
+def make_multitask_env(
+    tasks: Sequence[str],
+    num_envs: int = 8,
+    seed: int = 0,
+    num_workers: int = 1,
+    max_episode_steps: int = MAX_EPISODE_STEPS,
+) -> TransformedEnv:
+    """Several tasks in one batch, ``num_envs // len(tasks)`` envs each, the task's one-hot id appended (seed 000).
+
+    Batch shape ``[len(tasks), num_envs // len(tasks)]``: row ``i`` runs ``tasks[i]``, its
+    observation is ``OBS_DIM + len(tasks)`` floats, the last ones :class:`~transforms.TaskOneHot`'s
+    id (constant per env, so each task's vector env carries its own). The observation bounds are
+    the union of the tasks' (their goal spaces differ): with per-task bounds TorchRL stacks the
+    specs lazily, and DoubleToFloat then leaves the stacked bounds float64. The tasks are batched by a ``SerialEnv`` (``num_workers=1``) or a ``ParallelEnv`` of one
+    process per task (``num_workers=len(tasks)``). One ``SyncVectorEnv`` of mixed tasks also
+    builds (Meta-World declares the same spaces for every task), but under one ``GymWrapper``
+    its goal bounds and one-hot ids would have to differ per row.
+    """
+    tasks = [check_task(task) for task in tasks]
+    if not tasks or len(set(tasks)) != len(tasks):
+        raise ValueError(f"tasks must name at least one task, each once, got {tasks}")
+    if num_envs < 1 or num_envs % len(tasks):
+        raise ValueError(f"num_envs must be a positive multiple of the {len(tasks)} tasks, got {num_envs}")
+    if num_workers not in (1, len(tasks)):
+        raise ValueError(f"num_workers must be 1 or one per task ({len(tasks)}), got {num_workers}")
+    lows, highs = zip(*(_task_bounds(task) for task in tasks))
+    bounds = (np.min(lows, axis=0), np.max(highs, axis=0))
+    fns = [functools.partial(_task_env, task, index, len(tasks), num_envs // len(tasks), seed, max_episode_steps, bounds)
+           for index, task in enumerate(tasks)]
+    batched = SerialEnv if num_workers == 1 else functools.partial(ParallelEnv, mp_start_method="spawn")
+    env = TransformedEnv(batched(len(tasks), fns), _standard_transforms())
     env.set_seed(seed)
     return env
 

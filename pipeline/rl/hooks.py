@@ -9,11 +9,12 @@ count, under ``train/``, ``eval/`` and ``time/``:
 - :class:`ObservationStatsHook`: ``post_steps``, adds the batch's observations to the
   networks' :class:`~pipeline.rl.models.RunningNorm` once the batch is learnt from;
 - :class:`EpisodeStats`: ``pre_steps_log``, the env return and success of the episodes
-  that ended in the batch (``train/episode_return``, ``train/episode_success``);
+  that ended in the batch (``train/episode_return``, ``train/episode_success``; multi-task
+  runs also ``train/<task>/episode_*``);
 - :class:`OptimizationStats`: ``post_optim_complete_log``, the batch's mean losses
   (``train/loss_*`` and diagnostics), the learning rate and ``time/fps``;
 - :class:`Evaluation`: ``post_steps_log``, deterministic evaluation episodes every N
-  frames (``eval/success_rate``, ``eval/return``), optionally a video; ``shutdown``
+  frames (``eval/success_rate``, ``eval/return``; multi-task runs also per task), optionally a video; ``shutdown``
   closes its envs;
 - :func:`resume`: restores the newest checkpoint of the Trainer's rotation.
 """
@@ -113,6 +114,22 @@ class ObservationStatsHook(_StatelessHook):
         trainer.register_op("post_steps", self.update)
 
 
+def _row_tasks(tensordict: TensorDictBase, key: NestedKey, num_tasks: int) -> torch.Tensor:
+    """``[R]`` task id of each env row of a ``[*B, T]`` batch: the one-hot id ending its first observation."""
+    return tensordict.get(key)[..., 0, -num_tasks:].reshape(-1, num_tasks).argmax(-1)
+
+
+def _per_task(prefix: str, task_names: Sequence[str], task: torch.Tensor, values: dict[str, torch.Tensor]) -> dict:
+    """``{prefix/<task>/<name>: mean}`` over the entries of each task (``task``: their ids), for tasks that have any."""
+    metrics = {}
+    for index, task_name in enumerate(task_names):
+        chosen = task == index
+        if chosen.any():
+            metrics.update({f"{prefix}/{task_name}/{name}": value[chosen].float().mean().item()
+                            for name, value in values.items()})
+    return metrics
+
+
 class EpisodeStats(_StatelessHook):
     """Logs the env return and the success of the episodes that ended in a collected batch.
 
@@ -127,6 +144,11 @@ class EpisodeStats(_StatelessHook):
             Defaults to ``("next", "episode_reward")``.
         success_key (NestedKey, optional): Defaults to ``("next", "success")``.
         done_key (NestedKey, optional): Defaults to ``("next", "done")``.
+        task_names (sequence of str, optional): the tasks of a multi-task run, in one-hot id
+            order: the same metrics per task as ``train/<task>/episode_return`` and
+            ``train/<task>/episode_success``, a row's task read from the id ending its
+            observation (:class:`~transforms.TaskOneHot`). Defaults to ``None`` (one task).
+        observation_key (NestedKey, optional): where that id is. Defaults to ``"observation"``.
 
     Examples:
         >>> import torch
@@ -147,8 +169,11 @@ class EpisodeStats(_StatelessHook):
         return_key: NestedKey = ("next", "episode_reward"),
         success_key: NestedKey = ("next", "success"),
         done_key: NestedKey = ("next", "done"),
+        task_names: Sequence[str] | None = None,
+        observation_key: NestedKey = "observation",
     ):
         self.return_key, self.success_key, self.done_key = return_key, success_key, done_key
+        self.task_names, self.observation_key = None if task_names is None else list(task_names), observation_key
         self._running: torch.Tensor | None = None
 
     def __call__(self, batch: TensorDictBase) -> dict[str, float] | None:
@@ -168,12 +193,18 @@ class EpisodeStats(_StatelessHook):
             return None
         finished = torch.arange(steps + 1) < ended
         returns = batch.get(self.return_key)[batch.get(self.done_key)]
-        return {
+        metrics = {
             "train/episode_return": returns.float().mean().item(),
             "train/episode_success": maxima[finished].mean().item(),
             "train/episodes": int(finished.sum()),
             "log_pbar": True,  # also on the Trainer's progress bar
         }
+        if self.task_names is not None:  # rows in the same order as the masks pick episodes
+            task = _row_tasks(batch, self.observation_key, len(self.task_names))
+            metrics.update(_per_task("train", self.task_names, task[done.nonzero()[:, 0]], {"episode_return": returns}))
+            metrics.update(_per_task("train", self.task_names, task[finished.nonzero()[:, 0]],
+                                     {"episode_success": maxima[finished]}))
+        return metrics
 
     def register(self, trainer: Trainer, name: str = "episode_stats") -> None:
         trainer.register_op("pre_steps_log", self)
@@ -224,6 +255,8 @@ class Evaluation(TrainerHookBase):
         max_episode_steps (int): the env's episode length (a rollout stops at it).
         video_env (EnvBase, optional): where to record a video. Defaults to ``None``.
         video_steps (int, optional): the length of the video, in steps. Defaults to ``max_episode_steps``.
+        task_names (sequence of str, optional): a multi-task run's tasks, in one-hot id order:
+            also ``eval/<task>/success_rate`` and ``eval/<task>/return``. Defaults to ``None``.
     """
 
     def __init__(
@@ -235,6 +268,7 @@ class Evaluation(TrainerHookBase):
         max_episode_steps: int,
         video_env: EnvBase | None = None,
         video_steps: int | None = None,
+        task_names: Sequence[str] | None = None,
     ):
         if every_frames < 1:
             raise ValueError(f"every_frames must be >= 1, got {every_frames}")
@@ -242,6 +276,7 @@ class Evaluation(TrainerHookBase):
         self.max_episode_steps = max_episode_steps
         self.video_env = video_env
         self.video_steps = max_episode_steps if video_steps is None else video_steps
+        self.task_names = None if task_names is None else list(task_names)
         self._trainer: Trainer | None = None
         self._next_frame = every_frames
 
@@ -258,7 +293,11 @@ class Evaluation(TrainerHookBase):
         steps = rollout.shape[-1]
         success = rollout.get(("next", "success")).reshape(-1, steps).amax(-1)
         returns = rollout.get(("next", "episode_reward")).reshape(-1, steps)[:, -1]
-        return {"eval/success_rate": success.mean().item(), "eval/return": returns.mean().item(), "log_pbar": True}
+        metrics = {"eval/success_rate": success.mean().item(), "eval/return": returns.mean().item(), "log_pbar": True}
+        if self.task_names is not None:
+            task = _row_tasks(rollout, "observation", len(self.task_names))
+            metrics.update(_per_task("eval", self.task_names, task, {"success_rate": success, "return": returns}))
+        return metrics
 
     def __call__(self, batch: TensorDictBase) -> dict[str, float] | None:
         frames = self._trainer.collected_frames

@@ -19,6 +19,10 @@ Where it departs from CleanRL, and why:
   wrapper (same statistics as CleanRL's ``NormalizeObservation``): the statistics go
   with the policy, into checkpoints and evaluation envs; see ``RunningNorm``.
 - Every ``eval.every_frames`` frames the mean action is evaluated on separate envs.
+- ``env.tasks`` (a list) trains on several tasks in one run, as the report's multi-task runs:
+  ``env.num_envs // len(tasks)`` envs per task, a one-hot task id appended to the observation
+  (the networks' input grows with it), the subgoal reward from each row's task's planner, and
+  ``train/<task>/episode_*`` and ``eval/<task>/*`` per task (:func:`~pipeline.envs.make_multitask_env`).
 
 The run directory holds ``config.yaml`` (the resolved config), ``logs/`` (CSV or
 TensorBoard) and ``checkpoints/``; running the same config again resumes from there.
@@ -45,7 +49,7 @@ from torchrl.record import PixelRenderTransform, VideoRecorder
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 from torchrl.trainers import DefaultOptimizationStepper, LRSchedulerHook, Trainer
 
-from pipeline.envs import make_batched_env, make_env
+from pipeline.envs import make_batched_env, make_env, make_multitask_env
 from pipeline.io import write_bytes_atomic
 from pipeline.rl.hooks import (
     EpisodeStats,
@@ -57,11 +61,17 @@ from pipeline.rl.hooks import (
 )
 from pipeline.rl.models import RunningNorm, make_actor, make_critic
 from pipeline.rl.rewards import ReturnScaling, make_reward_transform
+from transforms import TaskOneHot
 
-__all__ = ["make_ppo_env", "estimate_advantages", "make_ppo_trainer", "train_ppo"]
+__all__ = ["run_tasks", "make_ppo_env", "estimate_advantages", "make_ppo_trainer", "train_ppo"]
 
 EVAL_SEED_OFFSET = 10_000  # evaluation envs draw other goals than the training envs
 RESUMABLE_KEYS = {"progress", "collector.total_frames"}  # may change when a run resumes
+
+
+def run_tasks(env_cfg) -> str | list[str]:
+    """The run's task (``env.task``), or its tasks (``env.tasks``, a multi-task run)."""
+    return env_cfg.task if env_cfg.tasks is None else list(env_cfg.tasks)
 
 
 def make_ppo_env(
@@ -72,12 +82,17 @@ def make_ppo_env(
     With ``evaluation=True`` the reward stays the env's. With a ``logger`` it is one env
     rendered off-screen and recorded to that logger. Observations stay raw: their
     normalisation is the networks' first layer (:class:`~pipeline.rl.models.RunningNorm`).
+    A multi-task run records its first task.
     """
-    task, steps = cfg.env.task, cfg.env.max_episode_steps
-    if logger is None:
-        env = make_batched_env(task, num_envs, seed, num_workers=cfg.env.num_workers, max_episode_steps=steps)
+    task, steps, workers = run_tasks(cfg.env), cfg.env.max_episode_steps, cfg.env.num_workers
+    if logger is not None:
+        env = make_env(task if isinstance(task, str) else task[0], seed, max_episode_steps=steps, render_mode="rgb_array")
+        if not isinstance(task, str):
+            env.append_transform(TaskOneHot(0, len(task)))
+    elif isinstance(task, str):
+        env = make_batched_env(task, num_envs, seed, num_workers=workers, max_episode_steps=steps)
     else:
-        env = make_env(task, seed, max_episode_steps=steps, render_mode="rgb_array")
+        env = make_multitask_env(task, num_envs, seed, num_workers=workers, max_episode_steps=steps)
     env.append_transform(ClipTransform(in_keys_inv=["action"], low=-1.0, high=1.0))  # CleanRL's ClipAction
     reward = None if evaluation else make_reward_transform(cfg.reward, task=task, seed=seed)
     if reward is not None:
@@ -195,7 +210,9 @@ def make_ppo_trainer(cfg) -> Trainer:
     ReplayBufferHook(buffer, keys=learnt).register(trainer)
     if obs_norm is not None:
         ObservationStatsHook(obs_norm).register(trainer)
-    EpisodeStats().register(trainer)
+    tasks = run_tasks(cfg.env)
+    task_names = None if isinstance(tasks, str) else tasks
+    EpisodeStats(task_names=task_names).register(trainer)
     OptimizationStats().register(trainer)
     if cfg.optim.anneal_lr:
         schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda batch: 1 - batch / num_batches)
@@ -207,7 +224,7 @@ def make_ppo_trainer(cfg) -> Trainer:
             video_env = make_ppo_env(cfg, 1, cfg.seed + EVAL_SEED_OFFSET, evaluation=True, logger=logger)
         Evaluation(
             eval_env, actor, every_frames=cfg.eval.every_frames, max_episode_steps=cfg.env.max_episode_steps,
-            video_env=video_env, video_steps=cfg.eval.video_steps,
+            video_env=video_env, video_steps=cfg.eval.video_steps, task_names=task_names,
         ).register(trainer)
     resume(trainer)
     return trainer

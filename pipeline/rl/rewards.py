@@ -24,14 +24,30 @@ def _env_reward(cfg: Any, *, task: str, seed: int) -> None:
     return None
 
 
-def _subgoal_reward(cfg: Any, *, task: str, seed: int) -> Transform:
-    """``kind: subgoal``: the env's reward plus SubgoalReward from an expert path planner (seed 000)."""
+def _subgoal_reward(cfg: Any, *, task: str | Sequence[str], seed: int) -> Transform:
+    """``kind: subgoal``: the env's reward plus SubgoalReward from an expert path planner (seed 000).
+
+    For a multi-task run (``task`` a list) one planner per task, chosen per row by its one-hot
+    id (:class:`~pipeline.planners.multi_task.PerTaskPlanner`); planners that do not depend on the
+    task (``demo_tasks`` set, or a saved sequence model) are built once and serve every task.
+    ``dims: null`` then compares the task's own dims, not the id.
+    """
+    from pipeline.envs import OBS_DIM
     from pipeline.planners.build import make_planner
+    from pipeline.planners.multi_task import PerTaskPlanner
     from transforms import SubgoalReward
 
-    sub = cfg.subgoal
+    sub, dims = cfg.subgoal, None if cfg.subgoal.dims is None else list(cfg.subgoal.dims)
+    if isinstance(task, str):
+        planner = make_planner(cfg.planner, task)
+    else:
+        if cfg.planner.demo_tasks or (cfg.planner.kind == "sequence_model" and cfg.planner.path):
+            planner = PerTaskPlanner([make_planner(cfg.planner, task[0])] * len(task))
+        else:
+            planner = PerTaskPlanner([make_planner(cfg.planner, one) for one in task])
+        dims = list(range(OBS_DIM)) if dims is None else dims
     return SubgoalReward(
-        make_planner(cfg.planner, task),
+        planner,
         distance=sub.distance,
         mode=sub.mode,
         coef=sub.coef,
@@ -40,7 +56,7 @@ def _subgoal_reward(cfg: Any, *, task: str, seed: int) -> Transform:
         subgoal_discount=sub.subgoal_discount,
         gamma=sub.gamma,
         normalize=sub.normalize,
-        dims=None if sub.dims is None else list(sub.dims),
+        dims=dims,
         mse_sign=sub.mse_sign,
     )
 
@@ -83,12 +99,13 @@ def check_reward_kind(kind: str) -> str:
     return kind
 
 
-def make_reward_transform(cfg: Any, *, task: str, seed: int) -> Transform | None:
+def make_reward_transform(cfg: Any, *, task: str | Sequence[str], seed: int) -> Transform | None:
     """The transform that replaces ``("next", "reward")`` for training, or ``None`` to keep the env's.
 
     Args:
         cfg: the ``reward`` section of the config; ``cfg.kind`` picks the builder.
-        task (str): the Meta-World task the env runs.
+        task (str or sequence of str): the Meta-World task the env runs, or the tasks of a
+            multi-task env (:func:`~pipeline.envs.make_multitask_env`, rows told apart by their one-hot id).
         seed (int): the run's seed.
     """
     return _BUILDERS[check_reward_kind(cfg.kind)](cfg, task=task, seed=seed)
