@@ -14,6 +14,7 @@ Two measurements, each side by side, alternating over ``--repeats`` rounds, best
    minibatch per step from a tensor buffer), both at batch 512 with the config's networks.
 
     python benchmarks/sac_speed.py --task drawer-open-v3 --num-envs 4
+    python benchmarks/sac_speed.py --num-envs 16 --batches 0 --clock cpu  # collection only, CPU time (shared cores)
 
 The last line is one JSON object with the figures.
 """
@@ -27,6 +28,8 @@ import time
 import torch
 from torch import nn
 from torchrl.collectors import Collector
+
+from common import CLOCKS
 
 from pipeline.cli import check_command_line
 from pipeline.rewards import RewardEnsemble
@@ -42,49 +45,49 @@ def sac_config(task: str, num_envs: int, run_dir: str, *overrides: str):
 
 
 class Clocked(nn.Module):
-    """A reward model that adds its forward time to ``seconds``."""
+    """A reward model that adds its forward time (on ``clock``) to ``seconds``."""
 
-    def __init__(self, model: nn.Module):
+    def __init__(self, model: nn.Module, clock=time.perf_counter):
         super().__init__()
-        self.model, self.seconds = model, 0.0
+        self.model, self.seconds, self.clock = model, 0.0, clock
         self.architecture = model.architecture
 
     def forward(self, obs, action):
-        start = time.perf_counter()
+        start = self.clock()
         out = self.model(obs, action)
-        self.seconds += time.perf_counter() - start
+        self.seconds += self.clock() - start
         return out
 
 
-def collectors_side_by_side(env_cfg, pref_cfg, frames: int) -> tuple[float, float, float]:
+def collectors_side_by_side(env_cfg, pref_cfg, frames: int, clock=time.perf_counter) -> tuple[float, float, float]:
     """Frames/s with the env's reward and with PreferenceReward, batch by batch in turn, and the model's time share.
 
     Alternating single batches of the two collectors (same actor, same envs) spreads any
     load from elsewhere over both, which two separate runs on a shared machine do not.
     """
-    collectors, elapsed, clock = [], [0.0, 0.0], None
+    collectors, elapsed, model_clock = [], [0.0, 0.0], None
     for cfg in (env_cfg, pref_cfg):
         torch.manual_seed(0)
         env = make_sac_env(cfg, cfg.env.num_envs, cfg.seed)
         if cfg.reward.kind == "preference":
-            clock = Clocked(env.transform[-1].reward_model)
-            env.transform[-1].reward_model = clock
+            model_clock = Clocked(env.transform[-1].reward_model, clock)
+            env.transform[-1].reward_model = model_clock
         actor = make_sac_actor(39, env.action_spec_unbatched, cfg.model.hidden_sizes, cfg.model.activation)
         collector = Collector(env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=-1)
         batches = iter(collector)
         next(batches)  # warm-up: first reset, lazy allocations
         collectors.append((collector, batches))
-    clock.seconds = 0.0
+    model_clock.seconds = 0.0
     collected = 0
     while collected < frames:
         for which, (_, batches) in enumerate(collectors):
-            start = time.perf_counter()
+            start = clock()
             numel = next(batches).numel()
-            elapsed[which] += time.perf_counter() - start
+            elapsed[which] += clock() - start
         collected += numel
     for collector, _ in collectors:
         collector.shutdown()
-    return collected / elapsed[0], collected / elapsed[1], clock.seconds / elapsed[1]
+    return collected / elapsed[0], collected / elapsed[1], model_clock.seconds / elapsed[1]
 
 
 def rewardpipe_updates(cfg, batches: int) -> float:
@@ -170,9 +173,11 @@ def main() -> None:
     parser.add_argument("--task", default="drawer-open-v3")
     parser.add_argument("--num-envs", type=int, default=4, help="configs/train_sac.yaml: 4")
     parser.add_argument("--frames", type=int, default=2000, help="frames collected per collection measurement")
-    parser.add_argument("--batches", type=int, default=2, help="measured batches of 200 updates (after one warm-up)")
+    parser.add_argument("--batches", type=int, default=2,
+                        help="measured batches of 200 updates (after one warm-up); 0 measures collection only")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads, the same for all")
+    parser.add_argument("--clock", choices=CLOCKS, default="wall", help="cpu: this process's CPU time (shared cores)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -180,12 +185,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         model_path = RewardEnsemble().save(f"{tmp}/reward_ensemble.safetensors")  # the report's 3 x 43-256-256-1
         for repeat in range(args.repeats):
-            env_cfg = sac_config(args.task, args.num_envs, f"{tmp}/env{repeat}")
-            pref_cfg = sac_config(args.task, args.num_envs, f"{tmp}/pref{repeat}", "reward.kind=preference",
+            batch = f"collector.frames_per_batch={-(-200 // args.num_envs) * args.num_envs}"  # ~200, a multiple of num_envs
+            env_cfg = sac_config(args.task, args.num_envs, f"{tmp}/env{repeat}", batch)
+            pref_cfg = sac_config(args.task, args.num_envs, f"{tmp}/pref{repeat}", batch, "reward.kind=preference",
                                   f"reward.preference.path={model_path}")
-            env_fps, pref_fps, model_share = collectors_side_by_side(env_cfg, pref_cfg, args.frames)
+            env_fps, pref_fps, model_share = collectors_side_by_side(env_cfg, pref_cfg, args.frames, CLOCKS[args.clock])
             if env_fps + pref_fps > best["env_fps"] + best["preference_fps"]:  # the least disturbed round
                 best["env_fps"], best["preference_fps"], best["model_share"] = env_fps, pref_fps, model_share
+            if not args.batches:
+                continue
             frames = 200 * (args.batches + 1)
             update_cfg = sac_config(args.task, args.num_envs, f"{tmp}/upd{repeat}", f"collector.total_frames={frames}",
                                     "collector.init_random_frames=200")
@@ -193,8 +201,8 @@ def main() -> None:
             best["plain_ups"] = max(best["plain_ups"], plain_updates(update_cfg, 200 * args.batches, frames))
 
     share = 1.0 - best["preference_fps"] / best["env_fps"] if best["env_fps"] else float("nan")
-    ratio = best["rewardpipe_ups"] / best["plain_ups"]
-    print(f"task {args.task}, {args.num_envs} envs, best of {args.repeats}, {args.threads} torch thread(s); "
+    ratio = best["rewardpipe_ups"] / best["plain_ups"] if best["plain_ups"] else float("nan")
+    print(f"task {args.task}, {args.num_envs} envs, best of {args.repeats}, {args.threads} torch thread(s), {args.clock} clock; "
           f"SAC actor and critics {list(env_cfg.model.hidden_sizes)}, batch {env_cfg.buffer.batch_size}")
     print(f"{'collection (Collector + SAC actor)':52s} {'frames/s':>9s} {'share':>9s}")
     print(f"{'env reward':52s} {best['env_fps']:9.0f} {'':>9s}")
@@ -204,7 +212,7 @@ def main() -> None:
     print(f"{'rewardpipe (SACLoss, SoftUpdate, buffer, Trainer)':52s} {best['rewardpipe_ups']:9.1f} {ratio:8.2f}x")
     print(f"{'plain single-file PyTorch update (CleanRL-style)':52s} {best['plain_ups']:9.1f} {1.0:8.2f}x")
     print(json.dumps({
-        "task": args.task, "num_envs": args.num_envs, "threads": args.threads,
+        "task": args.task, "num_envs": args.num_envs, "threads": args.threads, "clock": args.clock,
         "env_fps": round(best["env_fps"]), "preference_fps": round(best["preference_fps"]),
         "preference_share": round(share, 4), "model_forward_share": round(best["model_share"], 4),
         "target_share_le_5pct": share <= 0.05,

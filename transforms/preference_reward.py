@@ -73,6 +73,8 @@ class PreferenceReward(Transform):
         reward = self.reward_model(observation, action)
         if reward.shape != (*observation.shape[:-1], 1):
             reward = reward.mean(0)  # an ensemble: [M, *B, 1]
+        if self.scale == 1.0 and self.loc == 0.0:  # the default: two fewer ops per env step, same values
+            return reward
         return self.scale * reward + self.loc
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:

@@ -194,6 +194,8 @@ class SubgoalReward(Transform):
         else:
             mse = (states - subgoals).square().mean(-1)
             per_subgoal = mse if self.mse_sign == "report" else -mse
+        if self.num_subgoals == 1:  # the one weight is 1: the weighted sum is per_subgoal itself
+            return per_subgoal
         return (per_subgoal * self.subgoal_weights).sum(-1, keepdim=True)
 
     @torch.no_grad()
@@ -209,7 +211,7 @@ class SubgoalReward(Transform):
         terminated: torch.Tensor | None,
     ) -> torch.Tensor:
         if self.mode == "add":
-            return env_reward + self.coef * similarity
+            return env_reward + (similarity if self.coef == 1.0 else self.coef * similarity)
         if self.mode == "replace":
             return (self.coef * similarity).to(env_reward.dtype)
         potential = similarity if terminated is None else similarity.masked_fill(terminated, 0.0)

@@ -23,6 +23,7 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
+from torch.nn import functional
 
 from pipeline.envs import ACTION_DIM, OBS_DIM
 from pipeline.io import load_safetensors, save_safetensors
@@ -181,8 +182,13 @@ class RewardEnsemble(nn.Module):
         return self.architecture.num_members
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        inputs = self.architecture.check_inputs(obs, action)
-        outputs = self.net(inputs.expand(self.num_members, -1, -1))
+        # The same ops as ``self.net(inputs)``, called directly: the reward is computed at every
+        # env step, where six module dispatches cost about a third of a forward (benchmarks/sac_speed.py).
+        inputs = self.architecture.check_inputs(obs, action).expand(self.num_members, -1, -1)
+        first, _, second, _, third, _ = self.net
+        hidden = functional.leaky_relu(torch.baddbmm(first.bias, inputs, first.weight))
+        hidden = functional.leaky_relu(torch.baddbmm(second.bias, hidden, second.weight))
+        outputs = torch.tanh(torch.baddbmm(third.bias, hidden, third.weight))
         return outputs.reshape(self.num_members, *obs.shape[:-1], 1)
 
     def mean(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
