@@ -31,13 +31,13 @@ from torch import nn
 from torchrl.data import ReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.record.loggers.csv import CSVLogger
+from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 from torchrl.trainers import Trainer, TrainerHookBase
 
 from pipeline.io import write_bytes_atomic
 from pipeline.rl.models import RunningNorm
 
-__all__ = ["ReplayBufferHook", "ObservationStatsHook", "EpisodeStats", "OptimizationStats", "Evaluation", "resume"]
+__all__ = ["ReplayBufferHook", "ObservationStatsHook", "EpisodeStats", "OptimizationStats", "Evaluation", "make_logger", "resume"]
 
 
 class _StatelessHook(TrainerHookBase):
@@ -348,3 +348,10 @@ def resume(trainer: Trainer) -> bool:
     if isinstance(trainer.logger, CSVLogger):
         _drop_rows_after(Path(trainer.logger.experiment.log_dir) / "scalars", trainer.collected_frames)
     return True
+
+
+def make_logger(backend: str, run_dir: Path, video_format: str) -> Logger:
+    """The run's logger in ``run_dir/logs``: CSV (``scalars/<metric>.csv``, the default) or TensorBoard."""
+    if backend == "tensorboard":
+        return TensorboardLogger(exp_name="logs", log_dir=str(run_dir))
+    return CSVLogger(exp_name="logs", log_dir=str(run_dir), video_format=video_format)

@@ -46,7 +46,7 @@ from torchrl.envs import ClipTransform, TransformedEnv
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 from torchrl.record import PixelRenderTransform, VideoRecorder
-from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
+from torchrl.record.loggers import Logger
 from torchrl.trainers import DefaultOptimizationStepper, LRSchedulerHook, Trainer
 
 from pipeline.envs import make_batched_env, make_env, make_multitask_env
@@ -57,6 +57,7 @@ from pipeline.rl.hooks import (
     ObservationStatsHook,
     OptimizationStats,
     ReplayBufferHook,
+    make_logger,
     resume,
 )
 from pipeline.rl.models import RunningNorm, make_actor, make_critic
@@ -178,10 +179,7 @@ def make_ppo_trainer(cfg) -> Trainer:
     num_batches = math.ceil(cfg.collector.total_frames / cfg.collector.frames_per_batch)
 
     # ---- logger: train/*, eval/*, time/* against frames, in run_dir/logs
-    if cfg.logger.backend == "tensorboard":
-        logger = TensorboardLogger(exp_name="logs", log_dir=str(run_dir))
-    else:
-        logger = CSVLogger(exp_name="logs", log_dir=str(run_dir), video_format=cfg.logger.video_format)
+    logger = make_logger(cfg.logger.backend, run_dir, cfg.logger.video_format)
 
     # ---- trainer: per batch, GAE once -> num_epochs x num_minibatches clipped-gradient steps
     trainer = Trainer(

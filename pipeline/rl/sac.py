@@ -44,12 +44,11 @@ from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 from torchrl.envs import TransformedEnv
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
-from torchrl.record.loggers import CSVLogger, TensorboardLogger
 from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
 from pipeline.envs import MUJOCO_STATE_KEY, make_batched_env
 from pipeline.rl.feedback import EpisodeIndex, FeedbackHook, StateEntropyReward
-from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, ReplayBufferHook, resume
+from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, ReplayBufferHook, make_logger, resume
 from pipeline.rl.models import ACTIVATIONS
 from pipeline.rl.ppo import EVAL_SEED_OFFSET, _claim_run_dir
 from pipeline.rl.rewards import make_reward_transform
@@ -190,10 +189,7 @@ def make_sac_trainer(cfg) -> Trainer:
     optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr, fused=True)
 
     # ---- logger: the same metric names as PPO (train/*, eval/*, time/*), so `rewardpipe plot` reads both
-    if cfg.logger.backend == "tensorboard":
-        logger = TensorboardLogger(exp_name="logs", log_dir=str(run_dir))
-    else:
-        logger = CSVLogger(exp_name="logs", log_dir=str(run_dir), video_format=cfg.logger.video_format)
+    logger = make_logger(cfg.logger.backend, run_dir, cfg.logger.video_format)
 
     # ---- trainer: per batch, utd_ratio * frames_per_batch updates, each followed by a Polyak step
     trainer = Trainer(
