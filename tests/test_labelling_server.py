@@ -198,3 +198,13 @@ def test_label_command_line_errors(override, message, dataset_root, tmp_path, ca
     assert main(["label", f"queries={tmp_path / 'q.safetensors'}", f"dataset_root={dataset_root}", override]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith(f"rewardpipe label: error: {message}")
+
+
+def test_a_busy_port_is_a_one_line_error(tmp_path):
+    server = LabelServer(AnswerLog(tmp_path / "first.jsonl"), port=0).start()
+    port = int(server.url.rstrip("/").rsplit(":", 1)[1])
+    try:
+        with pytest.raises(ValueError, match=rf"^cannot serve the labelling page on 127\.0\.0\.1:{port}: .*choose another port"):
+            LabelServer(AnswerLog(tmp_path / "second.jsonl"), port=port)
+    finally:
+        server.stop()

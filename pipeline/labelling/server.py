@@ -99,7 +99,11 @@ class LabelServer:
         self._clips: dict[tuple[str, int], Future] = {}
         self._queue: queue.Queue = queue.Queue()
         self._stopping = threading.Event()
-        self._httpd = ThreadingHTTPServer((host, port), _Handler)
+        try:
+            self._httpd = ThreadingHTTPServer((host, port), _Handler)
+        except OSError as error:  # a busy port or an address this machine does not have: one line, before any work
+            raise ValueError(f"cannot serve the labelling page on {host}:{port}: {error.strerror}; "
+                             "choose another port (0: any free port)") from None
         self._httpd.daemon_threads = True
         self._httpd.app = self
         self._threads = [threading.Thread(target=self._render_worker, name="label-render", daemon=True),
