@@ -26,6 +26,12 @@ def query_table(root, num_queries=4, seed=0) -> QueryTable:
     return QueryTable.from_pairs(TASK, pairs, K, first_query_id=10)
 
 
+def adapt_overrides(root) -> list[str]:
+    """``rewardpipe adapt`` overrides of a tiny run on the set at ``root`` (4 queries of 20 candidates)."""
+    return [f"dataset_root={root}", f"task={TASK}", f"segment_length={K}", "num_candidates=20", "num_queries=4",
+            "hidden_dim=8", "num_heldout_pairs=10", "heldout_episode_fraction=0.25", "steps=3"]
+
+
 def request(url, body=None, content_type="application/json", headers=None):
     """``(status, body)`` of a GET (``body=None``) or a POST of ``body`` (bytes, or JSON-encoded)."""
     data = body if body is None or isinstance(body, bytes) else json.dumps(body).encode()

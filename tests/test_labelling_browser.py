@@ -11,7 +11,7 @@ import pytest
 from pipeline.cli import main
 from pipeline.labelling import read_answers
 from pipeline.preferences import QueryTable
-from tests.labelling_data import K, RENDER, TASK, build_set
+from tests.labelling_data import RENDER, TASK, adapt_overrides, build_set
 
 CHROMIUM = "/usr/bin/chromium"
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (scripts/test.sh installs it)")
@@ -22,8 +22,7 @@ pytestmark = pytest.mark.skipif(not os.access(CHROMIUM, os.X_OK) and shutil.whic
 def test_a_person_labels_in_the_browser_and_adapts_from_the_answers(tmp_path, monkeypatch):
     root = build_set(tmp_path / "set")
     monkeypatch.chdir(tmp_path)
-    common = [f"dataset_root={root}", f"task={TASK}", f"segment_length={K}", "num_candidates=20", "num_queries=4",
-              "hidden_dim=8", "num_heldout_pairs=10", "heldout_episode_fraction=0.25", "steps=3"]
+    common = adapt_overrides(root)
     assert main(["adapt", *common, "out=oracle"]) == 0
     queries = tmp_path / "oracle" / "queries_adapt.safetensors"
     chosen = QueryTable.load(queries).rows["query_id"].tolist()

@@ -16,7 +16,7 @@ from pipeline.config import LabelConfig
 from pipeline.labelling import AnswerLog, HumanLabeler, LabelServer, RenderSettings, ReplayRenderer, Session, read_answers
 from pipeline.labelling.serve import serve_table
 from pipeline.preferences import QueryTable, make_teacher
-from tests.labelling_data import K, RENDER, TASK, build_set, query_table, request
+from tests.labelling_data import K, RENDER, TASK, adapt_overrides, build_set, query_table, request
 
 
 @pytest.fixture(scope="module")
@@ -161,8 +161,7 @@ def _label_config(dataset_root, queries, **overrides):
 
 def test_a_person_labels_adapts_queries_then_adapt_uses_them(dataset_root, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    common = [f"dataset_root={dataset_root}", f"task={TASK}", f"segment_length={K}", "num_candidates=20", "num_queries=4",
-              "hidden_dim=8", "num_heldout_pairs=10", "heldout_episode_fraction=0.25", "steps=3"]
+    common = adapt_overrides(dataset_root)
     assert main(["adapt", *common, "out=oracle"]) == 0
     queries = tmp_path / "oracle" / "queries_adapt.safetensors"
     chosen = QueryTable.load(queries).rows["query_id"].tolist()
