@@ -31,10 +31,12 @@ def cpu_seconds() -> float:
 CLOCKS = {"wall": time.perf_counter, "cpu": cpu_seconds}
 
 
-def collector_frames_per_second(env: EnvBase, frames: int, frames_per_batch: int, clock=time.perf_counter) -> float:
-    """Frames/s of TorchRL's Collector running :func:`mlp` on ``env``, after one warm-up batch."""
+def collector_frames_per_second(
+    env: EnvBase, frames: int, frames_per_batch: int, clock=time.perf_counter, postproc=None
+) -> float:
+    """Frames/s of TorchRL's Collector running :func:`mlp` on ``env`` (and ``postproc`` on each batch), after one warm-up batch."""
     policy = TensorDictModule(mlp(), in_keys=["observation"], out_keys=["action"])
-    collector = Collector(env, policy, frames_per_batch=frames_per_batch, total_frames=-1)
+    collector = Collector(env, policy, frames_per_batch=frames_per_batch, total_frames=-1, postproc=postproc)
     batches = iter(collector)
     next(batches)  # warm-up: first reset, lazy allocations
     collected, start = 0, clock()

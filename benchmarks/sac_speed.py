@@ -3,10 +3,11 @@
 Two measurements, each side by side, alternating over ``--repeats`` rounds, best kept:
 
 1. Collection: TorchRL's Collector stepping SAC's actor on ``make_sac_env`` (the batched
-   task), with the env's reward and with PreferenceReward over a default reward ensemble
-   (3 members, 43-256-256-1), one batch of each in turn. The share is the extra time per
-   frame over the PreferenceReward collector's time per frame; the model's own forward
-   time, clocked inside that collector, is shown too. Target: <= 5 %.
+   task), one batch of each in turn: with the env's reward; with PreferenceReward over a
+   default reward ensemble (3 members, 43-256-256-1) as the Collector's ``postproc``, which
+   labels each collected batch at once (what ``rewardpipe train learner=sac`` runs); and
+   with the same transform on the env, labelling every step. The share is the extra time
+   per frame over that collector's time per frame. Target: <= 5 %.
 2. Updates: rewardpipe's SAC Trainer (SACLoss, SoftUpdate after every step, replay-buffer
    sampling, DefaultOptimizationStepper), timed from the first to the last update of
    each batch, against a CleanRL-style ``sac_continuous_action`` update written here
@@ -33,7 +34,8 @@ from common import CLOCKS
 
 from pipeline.cli import check_command_line
 from pipeline.rewards import RewardEnsemble
-from pipeline.rl.sac import make_sac_actor, make_sac_env, make_sac_trainer
+from pipeline.rl.rewards import CollectedBatches
+from pipeline.rl.sac import make_sac_actor, make_sac_env, make_sac_reward, make_sac_trainer
 
 
 def sac_config(task: str, num_envs: int, run_dir: str, *overrides: str):
@@ -44,50 +46,38 @@ def sac_config(task: str, num_envs: int, run_dir: str, *overrides: str):
     return cfg
 
 
-class Clocked(nn.Module):
-    """A reward model that adds its forward time (on ``clock``) to ``seconds``."""
-
-    def __init__(self, model: nn.Module, clock=time.perf_counter):
-        super().__init__()
-        self.model, self.seconds, self.clock = model, 0.0, clock
-        self.architecture = model.architecture
-
-    def forward(self, obs, action):
-        start = self.clock()
-        out = self.model(obs, action)
-        self.seconds += self.clock() - start
-        return out
+PLACEMENTS = ("env reward", "postproc", "on the env")
 
 
-def collectors_side_by_side(env_cfg, pref_cfg, frames: int, clock=time.perf_counter) -> tuple[float, float, float]:
-    """Frames/s with the env's reward and with PreferenceReward, batch by batch in turn, and the model's time share.
+def collectors_side_by_side(cfg, pref_cfg, frames: int, clock=time.perf_counter) -> dict[str, float]:
+    """Frames/s of each of :data:`PLACEMENTS`, batch by batch in turn (same actor, same envs).
 
-    Alternating single batches of the two collectors (same actor, same envs) spreads any
-    load from elsewhere over both, which two separate runs on a shared machine do not.
+    Alternating single batches of the collectors spreads any load from elsewhere over all
+    of them, which separate runs on a shared machine do not.
     """
-    collectors, elapsed, model_clock = [], [0.0, 0.0], None
-    for cfg in (env_cfg, pref_cfg):
+    runs = {}
+    for placement in PLACEMENTS:
         torch.manual_seed(0)
         env = make_sac_env(cfg, cfg.env.num_envs, cfg.seed)
-        if cfg.reward.kind == "preference":
-            model_clock = Clocked(env.transform[-1].reward_model, clock)
-            env.transform[-1].reward_model = model_clock
+        reward = None if placement == "env reward" else make_sac_reward(pref_cfg, env)
+        if placement == "on the env":
+            env.append_transform(reward)
         actor = make_sac_actor(39, env.action_spec_unbatched, cfg.model.hidden_sizes, cfg.model.activation)
-        collector = Collector(env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=-1)
+        collector = Collector(env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=-1,
+                              postproc=CollectedBatches(reward) if placement == "postproc" else None)
         batches = iter(collector)
         next(batches)  # warm-up: first reset, lazy allocations
-        collectors.append((collector, batches))
-    model_clock.seconds = 0.0
-    collected = 0
+        runs[placement] = (collector, batches)
+    elapsed, collected = dict.fromkeys(PLACEMENTS, 0.0), 0
     while collected < frames:
-        for which, (_, batches) in enumerate(collectors):
+        for placement, (_, batches) in runs.items():
             start = clock()
             numel = next(batches).numel()
-            elapsed[which] += clock() - start
+            elapsed[placement] += clock() - start
         collected += numel
-    for collector, _ in collectors:
+    for collector, _ in runs.values():
         collector.shutdown()
-    return collected / elapsed[0], collected / elapsed[1], model_clock.seconds / elapsed[1]
+    return {placement: collected / seconds for placement, seconds in elapsed.items()}
 
 
 def rewardpipe_updates(cfg, batches: int) -> float:
@@ -181,7 +171,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    best = {"env_fps": 0.0, "preference_fps": 0.0, "model_share": 1.0, "rewardpipe_ups": 0.0, "plain_ups": 0.0}
+    best = {"fps": dict.fromkeys(PLACEMENTS, 0.0), "rewardpipe_ups": 0.0, "plain_ups": 0.0}
     with tempfile.TemporaryDirectory() as tmp:
         model_path = RewardEnsemble().save(f"{tmp}/reward_ensemble.safetensors")  # the report's 3 x 43-256-256-1
         for repeat in range(args.repeats):
@@ -189,9 +179,9 @@ def main() -> None:
             env_cfg = sac_config(args.task, args.num_envs, f"{tmp}/env{repeat}", batch)
             pref_cfg = sac_config(args.task, args.num_envs, f"{tmp}/pref{repeat}", batch, "reward.kind=preference",
                                   f"reward.preference.path={model_path}")
-            env_fps, pref_fps, model_share = collectors_side_by_side(env_cfg, pref_cfg, args.frames, CLOCKS[args.clock])
-            if env_fps + pref_fps > best["env_fps"] + best["preference_fps"]:  # the least disturbed round
-                best["env_fps"], best["preference_fps"], best["model_share"] = env_fps, pref_fps, model_share
+            fps = collectors_side_by_side(env_cfg, pref_cfg, args.frames, CLOCKS[args.clock])
+            if sum(fps.values()) > sum(best["fps"].values()):  # the least disturbed round
+                best["fps"] = fps
             if not args.batches:
                 continue
             frames = 200 * (args.batches + 1)
@@ -200,22 +190,23 @@ def main() -> None:
             best["rewardpipe_ups"] = max(best["rewardpipe_ups"], rewardpipe_updates(update_cfg, args.batches))
             best["plain_ups"] = max(best["plain_ups"], plain_updates(update_cfg, 200 * args.batches, frames))
 
-    share = 1.0 - best["preference_fps"] / best["env_fps"] if best["env_fps"] else float("nan")
+    fps = best["fps"]
+    share = {placement: 1.0 - fps[placement] / fps["env reward"] for placement in PLACEMENTS[1:]}
     ratio = best["rewardpipe_ups"] / best["plain_ups"] if best["plain_ups"] else float("nan")
     print(f"task {args.task}, {args.num_envs} envs, best of {args.repeats}, {args.threads} torch thread(s), {args.clock} clock; "
           f"SAC actor and critics {list(env_cfg.model.hidden_sizes)}, batch {env_cfg.buffer.batch_size}")
-    print(f"{'collection (Collector + SAC actor)':52s} {'frames/s':>9s} {'share':>9s}")
-    print(f"{'env reward':52s} {best['env_fps']:9.0f} {'':>9s}")
-    print(f"{'PreferenceReward (3 x 43-256-256-1), side by side':52s} {best['preference_fps']:9.0f} {share:8.1%}")
-    print(f"{'  its reward model forward, clocked inside the run':52s} {'':>9s} {best['model_share']:8.1%}")
-    print(f"{'SAC updates (batch 512)':52s} {'updates/s':>9s} {'vs plain':>9s}")
-    print(f"{'rewardpipe (SACLoss, SoftUpdate, buffer, Trainer)':52s} {best['rewardpipe_ups']:9.1f} {ratio:8.2f}x")
-    print(f"{'plain single-file PyTorch update (CleanRL-style)':52s} {best['plain_ups']:9.1f} {1.0:8.2f}x")
+    print(f"{'collection (Collector + SAC actor)':56s} {'frames/s':>9s} {'share':>9s}")
+    print(f"{'env reward':56s} {fps['env reward']:9.0f} {'':>9s}")
+    print(f"{'PreferenceReward as postproc, per batch (SAC runs this)':56s} {fps['postproc']:9.0f} {share['postproc']:8.1%}")
+    print(f"{'PreferenceReward on the env, per step':56s} {fps['on the env']:9.0f} {share['on the env']:8.1%}")
+    print(f"{'SAC updates (batch 512)':56s} {'updates/s':>9s} {'vs plain':>9s}")
+    print(f"{'rewardpipe (SACLoss, SoftUpdate, buffer, Trainer)':56s} {best['rewardpipe_ups']:9.1f} {ratio:8.2f}x")
+    print(f"{'plain single-file PyTorch update (CleanRL-style)':56s} {best['plain_ups']:9.1f} {1.0:8.2f}x")
     print(json.dumps({
         "task": args.task, "num_envs": args.num_envs, "threads": args.threads, "clock": args.clock,
-        "env_fps": round(best["env_fps"]), "preference_fps": round(best["preference_fps"]),
-        "preference_share": round(share, 4), "model_forward_share": round(best["model_share"], 4),
-        "target_share_le_5pct": share <= 0.05,
+        "env_fps": round(fps["env reward"]), "postproc_fps": round(fps["postproc"]), "on_env_fps": round(fps["on the env"]),
+        "preference_share": round(share["postproc"], 4), "on_env_share": round(share["on the env"], 4),
+        "target_share_le_5pct": share["postproc"] <= 0.05,
         "rewardpipe_updates_per_s": round(best["rewardpipe_ups"], 1), "plain_updates_per_s": round(best["plain_ups"], 1),
         "updates_ratio": round(ratio, 3),
     }))

@@ -2,10 +2,12 @@
 
     python benchmarks/transform_overhead.py --task drawer-open-v3 --num-envs 16 --demos 10
 
-One batched env and TorchRL's Collector with a 64-64 tanh MLP policy; the transform sits
-on top of the batched env, as in training. Configurations are interleaved over
-``--repeats`` rounds and each keeps its best. Target: at most 5% overhead for the
-mean-path and retrieval planners. The last line is one JSON object.
+One batched env and TorchRL's Collector with a 64-64 tanh MLP policy, ``--frames-per-batch``
+frames per batch (PPO's 2048). Each planner's SubgoalReward runs in two places: as the
+Collector's ``postproc``, relabelling each collected batch at once (``CollectedBatches``,
+what ``rewardpipe train`` runs), and on top of the batched env, once per step.
+Configurations are interleaved over ``--repeats`` rounds and each keeps its best. Target:
+at most 5% overhead for the mean-path and retrieval planners. The last line is one JSON object.
 """
 from __future__ import annotations
 
@@ -19,14 +21,43 @@ from common import CLOCKS, collector_frames_per_second
 from pipeline.data import collect_episodes
 from pipeline.envs import OBS_DIM, make_batched_env
 from pipeline.planners import MeanPath, Retrieval, SequenceModel, episode_states
+from pipeline.rl import CollectedBatches
 from transforms import SubgoalReward
 
+PLACEMENTS = ("per batch", "per step")  # the Collector's postproc (what PPO runs), or on the env
 
-def seconds_per_frame(task: str, num_envs: int, frames: int, transform: SubgoalReward | None, clock) -> float:
+
+def seconds_per_frame(task: str, num_envs: int, frames: int, frames_per_batch: int, transform: SubgoalReward | None,
+                      placement: str, clock) -> tuple[float, float]:
+    """Collection seconds per frame, and the postproc's own seconds per frame (0 unless ``placement`` is per batch)."""
     env = make_batched_env(task, num_envs, seed=0)
-    if transform is not None:
+    postproc = None
+    if placement == "per step":
         env = env.append_transform(transform)
-    return 1.0 / collector_frames_per_second(env, frames, num_envs * 50, clock)
+    elif placement == "per batch":
+        transform.check_observation_spec(env.observation_spec)
+        postproc = Clocked(CollectedBatches(transform, context=transform.planner.history_length), clock)
+    seconds = 1.0 / collector_frames_per_second(env, frames, frames_per_batch, clock, postproc)
+    return seconds, (postproc.seconds / postproc.frames if postproc is not None else 0.0)
+
+
+class Clocked:
+    """A postproc that adds its own time (on ``clock``) to ``seconds`` and the frames it saw to ``frames``.
+
+    Timed after the warm-up batch only, like the Collector's frames/s.
+    """
+
+    def __init__(self, postproc, clock):
+        self.postproc, self.clock, self.seconds, self.frames, self.calls = postproc, clock, 0.0, 0, 0
+
+    def __call__(self, batch):
+        start = self.clock()
+        out = self.postproc(batch)
+        self.calls += 1
+        if self.calls > 1:
+            self.seconds += self.clock() - start
+            self.frames += batch.numel()
+        return out
 
 
 def main() -> None:
@@ -34,7 +65,8 @@ def main() -> None:
     parser.add_argument("--task", default="drawer-open-v3")
     parser.add_argument("--num-envs", type=int, default=16)
     parser.add_argument("--demos", type=int, default=10)
-    parser.add_argument("--frames", type=int, default=6400)
+    parser.add_argument("--frames", type=int, default=8192)
+    parser.add_argument("--frames-per-batch", type=int, default=2048, help="PPO's default: 2048")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--clock", choices=CLOCKS, default="wall", help="cpu: this process's CPU time (shared cores)")
     args = parser.parse_args()
@@ -50,20 +82,31 @@ def main() -> None:
         "retrieval (5 neighbours)": Retrieval(demos, num_neighbours=5),
         "sequence model (H=4)": sequence_model,
     }
-    rows = {"no transform": None} | {name: planner for name, planner in planners.items()}
-    best = {name: float("inf") for name in rows}
+    rows = [("no transform", None, "none")]
+    rows += [(name, planner, placement) for name, planner in planners.items() for placement in PLACEMENTS]
+    best = dict.fromkeys([(name, placement) for name, _, placement in rows], (float("inf"), 0.0))
     for _ in range(args.repeats):
-        for name, planner in rows.items():
+        for name, planner, placement in rows:
             transform = None if planner is None else SubgoalReward(planner)
-            best[name] = min(best[name], seconds_per_frame(args.task, args.num_envs, args.frames, transform, CLOCKS[args.clock]))
+            seconds = seconds_per_frame(args.task, args.num_envs, args.frames, args.frames_per_batch, transform, placement,
+                                        CLOCKS[args.clock])
+            best[name, placement] = min(best[name, placement], seconds)
 
-    base = best["no transform"]
-    print(f"task {args.task}, {args.num_envs} envs, {args.demos} demos, {args.frames} frames, best of {args.repeats}, {args.clock} clock")
-    print(f"{'SubgoalReward planner':28s} {'us/frame':>9s} {'overhead':>9s}")
-    for name, value in best.items():
-        print(f"{name:28s} {value * 1e6:9.1f} {value / base - 1:8.1%}")
-    summary = {"task": args.task, "num_envs": args.num_envs, "demos": args.demos, "base_us_per_frame": round(base * 1e6, 1), "clock": args.clock}
-    summary |= {f"overhead_{name.split(' (')[0].replace(' ', '_')}": round(best[name] / base - 1, 4) for name in planners}
+    base = best["no transform", "none"][0]
+    print(f"task {args.task}, {args.num_envs} envs, {args.demos} demos, {args.frames} frames in batches of "
+          f"{args.frames_per_batch}, best of {args.repeats}, {args.clock} clock")
+    print(f"{'SubgoalReward planner':28s} {'placement':>10s} {'us/frame':>9s} {'overhead':>9s} {'its own':>9s}")
+    for (name, placement), (value, own) in best.items():
+        own_share = f"{own / base:8.1%}" if placement == "per batch" else ""
+        print(f"{name:28s} {placement:>10s} {value * 1e6:9.1f} {value / base - 1:8.1%} {own_share:>9s}")
+    print("overhead: the row's time per frame over the no-transform row's; its own: the postproc's own clocked time per frame over it")
+    summary = {"task": args.task, "num_envs": args.num_envs, "demos": args.demos, "frames_per_batch": args.frames_per_batch,
+               "base_us_per_frame": round(base * 1e6, 1), "clock": args.clock}
+    for name in planners:
+        short = name.split(" (")[0].replace(" ", "_")
+        summary[f"overhead_{short}"] = round(best[name, "per batch"][0] / base - 1, 4)
+        summary[f"own_share_{short}"] = round(best[name, "per batch"][1] / base, 4)
+        summary[f"overhead_{short}_per_step"] = round(best[name, "per step"][0] / base - 1, 4)
     summary["target_le_5pct_mean_path_and_retrieval"] = max(summary["overhead_mean_path"], summary["overhead_retrieval"]) <= 0.05
     print(json.dumps(summary))
 

@@ -11,7 +11,7 @@ from pipeline.envs import GOAL_SLICE, OBS_DIM, TASKS, make_multitask_env
 from pipeline.planners import MeanPath, Retrieval
 from pipeline.planners.build import make_planner
 from pipeline.planners.multi_task import PerTaskPlanner
-from pipeline.rl import make_ppo_env, make_reward_transform, train_ppo
+from pipeline.rl import make_ppo_env, make_ppo_reward, make_reward_transform, train_ppo
 from tests.test_ppo import SMALL, read_csv, small_config
 from transforms import SubgoalReward
 
@@ -32,11 +32,13 @@ def fake_demos(monkeypatch):
 
 @pytest.fixture(scope="module")
 def ppo_env(tmp_path_factory):
-    """PPO's training env of a two-task run (one env per task), the env's own reward under the subgoal term."""
+    """PPO's training env of a two-task run (one env per task) and the subgoal reward PPO relabels its batches with."""
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr("pipeline.planners.build.demonstrations", fake_demonstrations)
         cfg = small_config(tmp_path_factory.mktemp("multitask") / "run", *MULTITASK, "env.normalize_rewards=false")
         env = make_ppo_env(cfg, num_envs=2, seed=0)
+        reward, _ = make_ppo_reward(cfg, env)
+    env.reward = reward
     yield env
     env.close()
 
@@ -72,16 +74,18 @@ def test_bad_multitask_env_arguments(kwargs, message):
 
 
 def test_rewards_come_from_each_rows_task_planner(ppo_env):
-    (reward,) = [t for t in ppo_env.transform if isinstance(t, SubgoalReward)]
+    (batches,) = ppo_env.reward
+    reward = batches.transform
+    assert isinstance(reward, SubgoalReward)
     planners = reward.planner.planners
     assert isinstance(reward.planner, PerTaskPlanner) and [type(p) for p in planners] == [Retrieval, Retrieval]
     assert not torch.equal(planners[0].demos, planners[1].demos)  # task i's planner holds task i's demos
-    td = ppo_env.rollout(4)
+    td = ppo_env.reward(ppo_env.rollout(4))
     assert td["next", "observation"][..., OBS_DIM:].argmax(-1).tolist() == [[[0] * 4], [[1] * 4]]
 
     dims = [0, 1, 2, 4, 5, 6]
     def similarity(planner, row):  # -MSE of the next state to the planner's subgoal, as a single-task run computes it
-        history, state = td[row]["subgoal_history"][..., :OBS_DIM], td[row]["next", "observation"][..., :OBS_DIM]
+        history, state = td[row]["observation"][..., None, :OBS_DIM], td[row]["next", "observation"][..., :OBS_DIM]
         subgoal = planner(history)[..., 0, :]
         return -(planner.normalize(state) - planner.normalize(subgoal))[..., dims].square().mean(-1, keepdim=True)
 

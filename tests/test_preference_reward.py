@@ -108,3 +108,27 @@ def test_bad_arguments(kwargs, message):
         PreferenceReward(HandSet(), **kwargs)
     with pytest.raises(ValueError, match="reward_model must be an nn.Module, got function"):
         PreferenceReward(lambda obs, action: obs)
+
+
+def test_as_the_collectors_postproc_every_batch_gets_the_per_step_rewards():
+    """SAC labels collected batches (CollectedBatches); the Collector reuses its batch, so stale keys must not leak."""
+    from torchrl.collectors import Collector
+    from torchrl.envs.utils import RandomPolicy
+
+    from pipeline.rl import CollectedBatches
+
+    def batches(postproc: bool) -> list[TensorDict]:
+        env = make_batched_env("reach-v3", num_envs=2, seed=0, max_episode_steps=7)
+        transform = PreferenceReward(HandSet((0.0, 1.0)))
+        if not postproc:
+            env.append_transform(transform)
+        torch.manual_seed(0)
+        collector = Collector(env, RandomPolicy(env.action_spec), frames_per_batch=10, total_frames=30,
+                              postproc=CollectedBatches(transform) if postproc else None)
+        return [batch.select("observation", "action", ("next", "reward"), ("next", "env_reward")).clone() for batch in collector]
+
+    per_step, per_batch = torch.cat(batches(False), -1), torch.cat(batches(True), -1)
+    torch.testing.assert_close(per_batch, per_step)
+    expected = 2.0 * per_step["observation"][..., :1] + per_step["action"][..., :1] + 0.5
+    torch.testing.assert_close(per_batch["next", "reward"], expected)
+    assert not torch.allclose(per_batch["next", "env_reward"][..., :5, :], per_batch["next", "env_reward"][..., 5:10, :])

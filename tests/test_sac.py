@@ -157,3 +157,17 @@ def test_a_reward_model_of_other_input_size_is_refused_before_training(narrow_re
     (err,) = capsys.readouterr().err.strip().splitlines()
     assert "takes observation 38 + action 4 = 42 inputs, drawer-open-v3 gives observation 39 + action 4 = 43" in err
     assert not (tmp_path / "run").exists()
+
+
+def test_learned_reward_labels_every_stored_transition_with_the_model(tmp_path):
+    """The Collector's postproc labels each batch: stored reward = r̂(s, a), env_reward = the task's reward."""
+    model_path = RewardEnsemble(hidden_dim=8, num_members=2, seed=3).save(tmp_path / "reward.safetensors")
+    cfg = small_config(tmp_path / "run", "collector.total_frames=200", "reward.kind=preference",
+                       f"reward.preference.path={model_path}", "eval.every_frames=0")
+    trainer = train_sac(cfg)
+    stored = trainer.replay_buffer.storage.get(torch.arange(len(trainer.replay_buffer)))
+    model = RewardEnsemble.from_checkpoint(model_path)
+    torch.testing.assert_close(stored["next", "reward"], model.mean(stored["observation"], stored["action"]))
+    env_reward = stored["next", "env_reward"]
+    assert len(stored) == 200 and env_reward.abs().sum() > 0
+    assert not torch.allclose(env_reward, stored["next", "reward"])

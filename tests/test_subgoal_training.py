@@ -1,9 +1,13 @@
-"""PPO with the subgoal reward: the config section, the env it builds, a short run."""
+"""PPO with the subgoal reward: the config section, the batch reward it builds, per-batch = per-step, a short run."""
 import pytest
 import torch
+from torchrl.envs import ClipTransform, Compose
+from torchrl.envs.utils import RandomPolicy
 
 from pipeline.cli import main
-from pipeline.rl import make_ppo_env
+from pipeline.envs import OBS_DIM, make_batched_env
+from pipeline.planners import SequenceModel
+from pipeline.rl import CollectedBatches, ReturnScaling, make_ppo_env, make_ppo_reward
 from transforms import SubgoalReward
 from tests.test_ppo import SMALL, read_csv, small_config
 
@@ -23,14 +27,48 @@ def test_training_env_adds_the_subgoal_term_on_top_of_the_batch(planner, demos_r
     cfg = subgoal_config(tmp_path / "run", demos_root, f"reward.planner.kind={planner}", "env.normalize_rewards=false",
                          "reward.subgoal.coef=2.0")
     env = make_ppo_env(cfg, num_envs=2, seed=0)
-    subgoal = [t for t in env.transform if isinstance(t, SubgoalReward)]
-    assert len(subgoal) == 1 and type(subgoal[0].planner).__name__ == {"retrieval": "Retrieval", "mean_path": "MeanPath"}[planner]
-    assert subgoal[0].planner.num_demos == 2 and subgoal[0].dims.tolist() == [0, 1, 2, 4, 5, 6]
-    td = env.rollout(5)
+    reward, scaling = make_ppo_reward(cfg, env)
+    (batches,) = reward
+    subgoal = batches.transform
+    assert isinstance(subgoal, SubgoalReward) and scaling is None and batches.context == 1
+    assert type(subgoal.planner).__name__ == {"retrieval": "Retrieval", "mean_path": "MeanPath"}[planner]
+    assert subgoal.planner.num_demos == 2 and subgoal.dims.tolist() == [0, 1, 2, 4, 5, 6]
+    td = reward(env.rollout(5))
     torch.testing.assert_close(td["next", "reward"], td["next", "env_reward"] + 2.0 * td["next", "subgoal_similarity"])
     assert (td["next", "subgoal_similarity"] <= 0).all()  # -MSE
     # the demos were collected once and are reused
     assert len(list(demos_root.glob("reach-v3/expert-2-seed1000/shards/*"))) == 1
+
+
+@pytest.mark.parametrize("mode", ["add", "potential"])
+def test_batches_relabelled_in_turn_get_the_rewards_of_the_per_step_transforms(mode):
+    """What PPO learns from is computed per collected batch; cut anywhere, even mid-episode, it equals the env's per-step rewards."""
+    torch.manual_seed(0)
+    planner = SequenceModel(OBS_DIM, horizon=2, history_length=3)  # a fixed function of the last 3 states
+    planner.fit(torch.rand(2, 10, OBS_DIM), epochs=1)
+
+    def reward_transforms():
+        return SubgoalReward(planner, mode=mode, num_subgoals=2), ReturnScaling(gamma=0.9)
+
+    subgoal, scaling = reward_transforms()
+    per_step = make_batched_env("reach-v3", num_envs=2, seed=0, max_episode_steps=7)
+    per_step.append_transform(subgoal).append_transform(scaling).append_transform(ClipTransform(in_keys=["reward"], low=-1, high=1))
+    torch.manual_seed(1)
+    stepped = per_step.rollout(20, RandomPolicy(per_step.action_spec), break_when_any_done=False)
+
+    subgoal, scaling = reward_transforms()
+    batch_reward = Compose(CollectedBatches(subgoal, context=3), scaling, ClipTransform(in_keys=[("next", "reward")], low=-1, high=1))
+    plain = make_batched_env("reach-v3", num_envs=2, seed=0, max_episode_steps=7)
+    torch.manual_seed(1)
+    collected = plain.rollout(20, RandomPolicy(plain.action_spec), break_when_any_done=False)
+    torch.testing.assert_close(collected["next", "observation"], stepped["next", "observation"])
+    batches = [batch_reward(collected[..., start:end].clone()) for start, end in ((0, 2), (2, 9), (9, 20))]  # episodes of 7
+
+    relabelled = torch.cat([batch["next", "reward"] for batch in batches], dim=-2)
+    torch.testing.assert_close(relabelled, stepped["next", "reward"])
+    similarity = torch.cat([batch["next", "subgoal_similarity"] for batch in batches], dim=-2)
+    torch.testing.assert_close(similarity, stepped["next", "subgoal_similarity"])
+    assert relabelled.std() > 0 and (relabelled.abs() < 1).any()
 
 
 def test_short_subgoal_run_logs_the_env_return(demos_root, tmp_path):

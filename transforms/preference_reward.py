@@ -103,7 +103,8 @@ class PreferenceReward(Transform):
         tensordict.set(("next", self.reward_key), reward.to(env_reward.dtype))
         return tensordict
 
-    def _check_dims(self, observation_spec: Composite, action_spec) -> None:
+    def check_dims(self, observation_spec: Composite, action_spec) -> None:
+        """One-line ``ValueError`` if the model's input sizes differ from the env's (models without ``architecture`` pass)."""
         architecture = getattr(self.reward_model, "architecture", None)
         if architecture is None:
             return
@@ -120,7 +121,7 @@ class PreferenceReward(Transform):
         super().set_container(container)
         parent = self.parent
         if parent is not None:
-            self._check_dims(parent.observation_spec, parent.full_action_spec[self.action_key])
+            self.check_dims(parent.observation_spec, parent.full_action_spec[self.action_key])
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         observation_spec[self.env_reward_key] = self.parent.full_reward_spec[self.reward_key].clone()

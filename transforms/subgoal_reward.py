@@ -292,7 +292,8 @@ class SubgoalReward(Transform):
 
     # ---- specs ----
 
-    def _check_observation_spec(self, observation_spec: Composite) -> None:
+    def check_observation_spec(self, observation_spec: Composite) -> None:
+        """One-line ``ValueError`` unless ``observation_spec`` holds the planner's state (and step, if it uses it)."""
         keys = list(observation_spec.keys(True, True))
         if self.observation_key not in keys:
             raise ValueError(
@@ -315,10 +316,10 @@ class SubgoalReward(Transform):
         super().set_container(container)
         parent = self.parent
         if parent is not None:
-            self._check_observation_spec(parent.observation_spec)
+            self.check_observation_spec(parent.observation_spec)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        self._check_observation_spec(observation_spec)
+        self.check_observation_spec(observation_spec)
         observation = observation_spec[self.observation_key]
         batch, like = observation_spec.shape, {"dtype": observation.dtype, "device": observation.device}
         history_shape = (*batch, self.planner.history_length, self.planner.state_dim)

@@ -1,13 +1,14 @@
 """Learners assembled from TorchRL parts: PPO and SAC on TorchRL's Trainer, their models, hooks and reward transforms."""
 from pipeline.rl.hooks import EpisodeStats, Evaluation, ObservationStatsHook, OptimizationStats, ReplayBufferHook, resume
 from pipeline.rl.models import RunningNorm, make_actor, make_critic
-from pipeline.rl.ppo import estimate_advantages, make_ppo_env, make_ppo_trainer, train_ppo
-from pipeline.rl.rewards import ReturnScaling, make_reward_transform
+from pipeline.rl.ppo import estimate_advantages, make_ppo_env, make_ppo_reward, make_ppo_trainer, train_ppo
+from pipeline.rl.rewards import CollectedBatches, ReturnScaling, make_reward_transform
 from pipeline.rl.sac import make_sac_trainer, train_sac
 from pipeline.rl.feedback import EpisodeIndex, FeedbackHook
 
 __all__ = [
     "make_ppo_env",
+    "make_ppo_reward",
     "estimate_advantages",
     "make_ppo_trainer",
     "train_ppo",
@@ -20,6 +21,7 @@ __all__ = [
     "make_critic",
     "make_reward_transform",
     "ReturnScaling",
+    "CollectedBatches",
     "ReplayBufferHook",
     "ObservationStatsHook",
     "EpisodeStats",

@@ -18,6 +18,10 @@ Where it departs from CleanRL, and why:
 - Observations are normalised by the networks' first layer rather than by an env
   wrapper (same statistics as CleanRL's ``NormalizeObservation``): the statistics go
   with the policy, into checkpoints and evaluation envs; see ``RunningNorm``.
+- The reward PPO learns from (the subgoal term, CleanRL's return scaling and clip) is
+  computed on each collected batch, not on every env step: the policy never reads it,
+  and one call per batch costs a fraction of a transform per step. The rewards are the
+  same as the per-step transforms' (:func:`make_ppo_reward`).
 - Every ``eval.every_frames`` frames the mean action is evaluated on separate envs.
 - ``env.tasks`` (a list) trains on several tasks in one run, as the report's multi-task runs:
   ``env.num_envs // len(tasks)`` envs per task, a one-hot task id appended to the observation
@@ -42,7 +46,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.checkpoint import Checkpoint, CheckpointRotation
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
-from torchrl.envs import ClipTransform, TransformedEnv
+from torchrl.envs import ClipTransform, Compose, TransformedEnv
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 from torchrl.record import PixelRenderTransform, VideoRecorder
@@ -61,10 +65,10 @@ from pipeline.rl.hooks import (
     resume,
 )
 from pipeline.rl.models import RunningNorm, make_actor, make_critic
-from pipeline.rl.rewards import ReturnScaling, make_reward_transform
+from pipeline.rl.rewards import CollectedBatches, ReturnScaling, make_reward_transform
 from transforms import TaskOneHot
 
-__all__ = ["run_tasks", "make_ppo_env", "estimate_advantages", "make_ppo_trainer", "train_ppo"]
+__all__ = ["run_tasks", "make_ppo_env", "make_ppo_reward", "estimate_advantages", "make_ppo_trainer", "train_ppo"]
 
 EVAL_SEED_OFFSET = 10_000  # evaluation envs draw other goals than the training envs
 RESUMABLE_KEYS = {"progress", "collector.total_frames"}  # may change when a run resumes
@@ -75,15 +79,13 @@ def run_tasks(env_cfg) -> str | list[str]:
     return env_cfg.task if env_cfg.tasks is None else list(env_cfg.tasks)
 
 
-def make_ppo_env(
-    cfg, num_envs: int, seed: int, *, evaluation: bool = False, logger: Logger | None = None
-) -> TransformedEnv:
-    """The env PPO trains on: the batched task, the run's reward, CleanRL's reward scaling.
+def make_ppo_env(cfg, num_envs: int, seed: int, *, logger: Logger | None = None) -> TransformedEnv:
+    """The env PPO steps: the batched task (or tasks) with its own reward, actions clipped to ``[-1, 1]``.
 
-    With ``evaluation=True`` the reward stays the env's. With a ``logger`` it is one env
-    rendered off-screen and recorded to that logger. Observations stay raw: their
-    normalisation is the networks' first layer (:class:`~pipeline.rl.models.RunningNorm`).
-    A multi-task run records its first task.
+    With a ``logger`` it is one env rendered off-screen and recorded to that logger (a
+    multi-task run records its first task). Observations stay raw: their normalisation is
+    the networks' first layer (:class:`~pipeline.rl.models.RunningNorm`); what PPO learns
+    from is :func:`make_ppo_reward` of each collected batch.
     """
     task, steps, workers = run_tasks(cfg.env), cfg.env.max_episode_steps, cfg.env.num_workers
     if logger is not None:
@@ -95,16 +97,30 @@ def make_ppo_env(
     else:
         env = make_multitask_env(task, num_envs, seed, num_workers=workers, max_episode_steps=steps)
     env.append_transform(ClipTransform(in_keys_inv=["action"], low=-1.0, high=1.0))  # CleanRL's ClipAction
-    reward = None if evaluation else make_reward_transform(cfg.reward, task=task, seed=seed)
-    if reward is not None:
-        env.append_transform(reward)
-    if cfg.env.normalize_rewards and not evaluation:
-        env.append_transform(ReturnScaling(gamma=cfg.loss.gamma))
-        env.append_transform(ClipTransform(in_keys=["reward"], low=-cfg.env.clip, high=cfg.env.clip))
     if logger is not None:
         env.append_transform(PixelRenderTransform())
         env.append_transform(VideoRecorder(logger, tag="eval/video", in_keys=["pixels"], skip=1))
     return env
+
+
+def make_ppo_reward(cfg, env: TransformedEnv) -> tuple[Compose | None, ReturnScaling | None]:
+    """What PPO learns from, computed on each collected ``[env, time]`` batch (the Collector's ``postproc``).
+
+    The run's reward transform (SubgoalReward for ``reward.kind: subgoal``; checked against
+    ``env``'s observation here, so a mismatch fails before training), then CleanRL's
+    return scaling and reward clip. Returns the composed postproc (``None``: the env's
+    reward as it is) and the :class:`ReturnScaling` in it, whose statistics the
+    checkpoint must hold.
+    """
+    parts, scaling = [], None
+    reward = make_reward_transform(cfg.reward, task=run_tasks(cfg.env), seed=cfg.seed)
+    if reward is not None:
+        reward.check_observation_spec(env.observation_spec)
+        parts.append(CollectedBatches(reward, context=reward.planner.history_length))
+    if cfg.env.normalize_rewards:
+        scaling = ReturnScaling(gamma=cfg.loss.gamma)
+        parts += [scaling, ClipTransform(in_keys=[("next", "reward")], low=-cfg.env.clip, high=cfg.env.clip)]
+    return (Compose(*parts) if parts else None), scaling
 
 
 @torch.no_grad()
@@ -133,8 +149,9 @@ def make_ppo_trainer(cfg) -> Trainer:
     torch.set_num_threads(cfg.num_threads)
     run_dir = Path(cfg.run_dir)
 
-    # ---- env
+    # ---- env, and the reward PPO learns from, computed once per collected batch
     env = make_ppo_env(cfg, cfg.env.num_envs, cfg.seed)
+    reward, return_scaling = make_ppo_reward(cfg, env)
     observation_dim = env.observation_spec["observation"].shape[-1]
 
     # ---- models: separate 64-64 tanh actor and critic behind one observation normaliser
@@ -148,7 +165,8 @@ def make_ppo_trainer(cfg) -> Trainer:
     # ---- collector: 2048 frames per batch, sampled actions; it steps ``actor`` itself (one
     # process, one device), so the collector needs no weight-update hook
     collector = Collector(
-        env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=cfg.collector.total_frames
+        env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=cfg.collector.total_frames,
+        postproc=reward,
     )
 
     # ---- buffer: one batch, minibatches drawn without replacement (a fresh order every epoch)
@@ -208,6 +226,8 @@ def make_ppo_trainer(cfg) -> Trainer:
     ReplayBufferHook(buffer, keys=learnt).register(trainer)
     if obs_norm is not None:
         ObservationStatsHook(obs_norm).register(trainer)
+    if return_scaling is not None:
+        trainer.register_module("return_scaling", return_scaling)  # its running return statistics
     tasks = run_tasks(cfg.env)
     task_names = None if isinstance(tasks, str) else tasks
     EpisodeStats(task_names=task_names).register(trainer)
@@ -216,10 +236,10 @@ def make_ppo_trainer(cfg) -> Trainer:
         schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda batch: 1 - batch / num_batches)
         LRSchedulerHook(schedule).register(trainer)  # stepped once per batch, as CleanRL
     if cfg.eval.every_frames:
-        eval_env = make_ppo_env(cfg, cfg.eval.num_episodes, cfg.seed + EVAL_SEED_OFFSET, evaluation=True)
+        eval_env = make_ppo_env(cfg, cfg.eval.num_episodes, cfg.seed + EVAL_SEED_OFFSET)
         video_env = None
         if cfg.eval.video:
-            video_env = make_ppo_env(cfg, 1, cfg.seed + EVAL_SEED_OFFSET, evaluation=True, logger=logger)
+            video_env = make_ppo_env(cfg, 1, cfg.seed + EVAL_SEED_OFFSET, logger=logger)
         Evaluation(
             eval_env, actor, every_frames=cfg.eval.every_frames, max_episode_steps=cfg.env.max_episode_steps,
             video_env=video_env, video_steps=cfg.eval.video_steps, task_names=task_names,

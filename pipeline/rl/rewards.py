@@ -1,9 +1,16 @@
 """What the learner optimises: the reward transform of a run, and CleanRL's reward scaling.
 
-Both sit on top of the batched env, after ``RewardSum`` has recorded the env's own
-return (``episode_reward``), so the logged return is always the environment's.
 :func:`make_reward_transform` maps the ``reward:`` section of a training config to a
 transform (``None`` for the env's reward); a new kind is one entry in ``_BUILDERS``.
+The transforms work on the env, step by step, and on collected trajectories
+(``forward``). PPO and SAC use the second: neither policy reads the reward, so the
+trainers relabel each collected batch at once (the Collector's ``postproc``), which
+costs a fraction of a per-step transform (benchmarks/transform_overhead.py,
+benchmarks/sac_speed.py). :class:`CollectedBatches` does that, and lets a transform that
+looks back in time (a planner's state history, a potential's previous value) see the
+batches as one trajectory; :class:`ReturnScaling` carries its running return from batch to batch.
+Either way the env's ``RewardSum`` records the env's own return (``episode_reward``),
+so the logged return is always the environment's.
 """
 from __future__ import annotations
 
@@ -16,7 +23,7 @@ from torchrl.envs.transforms import Transform
 
 from pipeline.rl.models import RunningNorm
 
-__all__ = ["REWARD_KINDS", "check_reward_kind", "make_reward_transform", "ReturnScaling"]
+__all__ = ["REWARD_KINDS", "check_reward_kind", "make_reward_transform", "CollectedBatches", "ReturnScaling"]
 
 
 def _env_reward(cfg: Any, *, task: str, seed: int) -> None:
@@ -111,6 +118,47 @@ def make_reward_transform(cfg: Any, *, task: str | Sequence[str], seed: int) -> 
     return _BUILDERS[check_reward_kind(cfg.kind)](cfg, task=task, seed=seed)
 
 
+class CollectedBatches(Transform):
+    """The Collector's ``postproc``: relabels each collected ``[*B, T]`` batch with ``transform``.
+
+    Two things make a collected batch differ from a stored trajectory:
+
+    - the Collector hands out the same TensorDict every batch, so whatever the last call
+      wrote (``env_reward``, which a transform would read back as the env's reward) is
+      still in it: each batch is relabelled from the keys the Collector itself filled;
+    - the Collector cuts every env's trajectory into batches of ``T`` steps, and a
+      transform whose ``forward`` looks back ``context`` steps (SubgoalReward: the
+      planner's ``history_length`` states, and for ``potential`` the previous step's
+      similarity) would treat each batch's first step as an episode start. So the last
+      ``context`` steps of each batch, as collected, go in front of the next batch before
+      it is relabelled, and are cut off after. The rewards are those the transform
+      computes step by step on the env (tests/test_subgoal_training.py).
+
+    The kept steps are episode state and not saved: a resumed run starts new episodes.
+
+    Args:
+        transform (Transform): relabels a ``[*B, T]`` trajectory TensorDict (time last).
+        context (int, optional): the steps ``transform`` reads before a step. Defaults to 0.
+    """
+
+    def __init__(self, transform: Transform, context: int = 0):
+        if context < 0:
+            raise ValueError(f"context must be >= 0, got {context}")
+        super().__init__()
+        self.transform, self.context = transform, context
+        self._collected_keys: list[NestedKey] | None = None
+        self._tail: TensorDictBase | None = None
+
+    def forward(self, batch: TensorDictBase) -> TensorDictBase:
+        if self._collected_keys is None:
+            self._collected_keys = list(batch.keys(True, True))
+        batch = batch.select(*self._collected_keys)
+        tail, self._tail = self._tail, (batch[..., -self.context:].clone() if self.context else None)
+        if tail is None or tail.batch_size[:-1] != batch.batch_size[:-1]:
+            return self.transform(batch)
+        return self.transform(torch.cat([tail, batch], dim=-1))[..., tail.shape[-1]:]
+
+
 class ReturnScaling(Transform):
     """Divides the reward by the running standard deviation of its discounted return.
 
@@ -153,12 +201,26 @@ class ReturnScaling(Transform):
         # Episode state, like the env's own: not saved (a resumed run starts new episodes).
         self.register_buffer("discounted_return", None, persistent=False)
 
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        reward = next_tensordict.get(self.in_keys[0])
-        terminated = next_tensordict.get("terminated")
+    def _scale(self, reward: torch.Tensor, terminated: torch.Tensor) -> torch.Tensor:
+        """One step of every env: ``[*B, 1]`` rewards in, scaled rewards out, the running return updated."""
         if self.discounted_return is None or self.discounted_return.shape != reward.shape:
             self.discounted_return = torch.zeros_like(reward, dtype=torch.float64)
         self.discounted_return = self.discounted_return * self.gamma * (~terminated) + reward
         self.return_stats.update(self.discounted_return)
-        next_tensordict.set(self.out_keys[0], (reward / self.return_stats.scale).to(reward.dtype))
+        return (reward / self.return_stats.scale).to(reward.dtype)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        scaled = self._scale(next_tensordict.get(self.in_keys[0]), next_tensordict.get("terminated"))
+        next_tensordict.set(self.out_keys[0], scaled)
         return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Scale a collected ``[*B, T]`` batch (time last) step by step, as :meth:`_step` would on the env.
+
+        The reward is read from ``("next", in_key)``; successive batches continue the running
+        return, so a run gives the same rewards whether its env or its collector scales them.
+        """
+        reward, terminated = tensordict.get(("next", self.in_keys[0])), tensordict.get(("next", "terminated"))
+        scaled = torch.stack([self._scale(reward[..., t, :], terminated[..., t, :]) for t in range(reward.shape[-2])], -2)
+        tensordict.set(("next", self.out_keys[0]), scaled)
+        return tensordict

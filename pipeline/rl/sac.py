@@ -22,8 +22,12 @@ Where it departs from PEBBLE, and why:
 The reward is the env's (``reward.kind: env``) or a learned one (``preference``:
 :class:`~transforms.PreferenceReward` over a saved :class:`~pipeline.rewards.RewardEnsemble`),
 which the online feedback hook (:mod:`pipeline.rl.feedback`) can update from a teacher's
-labels during training, relabelling the replay buffer after each update. The env's own
-reward travels as ``env_reward``: logged returns and success are always the task's.
+labels during training, relabelling the replay buffer after each update. The learned
+reward is the Collector's ``postproc``: SAC's actor never reads the reward, so r̂ is
+computed once per collected batch (one forward of the ensemble on every frame of it)
+instead of once per env step, which costs ~8-17 % of collection time
+(benchmarks/sac_speed.py). The env's own reward travels as ``env_reward``: logged
+returns and success are always the task's.
 
 The run directory holds ``config.yaml``, ``logs/`` and ``checkpoints/``; a checkpoint
 holds the networks, target critics, optimiser, temperature, replay buffer and, with
@@ -51,9 +55,10 @@ from pipeline.rl.feedback import EpisodeIndex, FeedbackHook, StateEntropyReward
 from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, ReplayBufferHook, make_logger, resume
 from pipeline.rl.models import ACTIVATIONS
 from pipeline.rl.ppo import EVAL_SEED_OFFSET, _claim_run_dir
-from pipeline.rl.rewards import make_reward_transform
+from pipeline.rl.rewards import CollectedBatches, make_reward_transform
+from transforms import PreferenceReward
 
-__all__ = ["records_state", "make_sac_env", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "BUFFER_KEYS", "SafeReplayBuffer"]
+__all__ = ["records_state", "make_sac_env", "make_sac_reward", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "BUFFER_KEYS", "SafeReplayBuffer"]
 
 #: what the buffer stores: the loss's inputs, the env's reward, and what segments need
 #: (``episode`` and ``step_count``, so a segment never crosses an episode boundary).
@@ -85,15 +90,26 @@ def records_state(cfg) -> bool:
 
 
 def make_sac_env(cfg, num_envs: int, seed: int, *, evaluation: bool = False) -> TransformedEnv:
-    """The batched task with the run's reward (the env's when ``evaluation``); actions are in ``[-1, 1]`` already."""
-    env = make_batched_env(
+    """The batched task with the env's reward; actions are in ``[-1, 1]`` already.
+
+    Training envs record MuJoCo states when a person labels (:func:`records_state`).
+    """
+    return make_batched_env(
         cfg.env.task, num_envs, seed, num_workers=cfg.env.num_workers, max_episode_steps=cfg.env.max_episode_steps,
         record_state=records_state(cfg) and not evaluation,
     )
-    reward = None if evaluation else make_reward_transform(cfg.reward, task=cfg.env.task, seed=seed)
+
+
+def make_sac_reward(cfg, env: TransformedEnv) -> PreferenceReward | None:
+    """The run's learned reward (``None``: the env's), checked against ``env``'s observation and action sizes.
+
+    It relabels whole batches (the Collector's ``postproc``, the buffer after feedback), so it
+    is not attached to the env, and the size check that attaching would run is done here.
+    """
+    reward = make_reward_transform(cfg.reward, task=cfg.env.task, seed=cfg.seed)
     if reward is not None:
-        env.append_transform(reward)
-    return env
+        reward.check_dims(env.observation_spec, env.full_action_spec["action"])
+    return reward
 
 
 def make_sac_actor(observation_dim: int, action_spec, hidden_sizes, activation: str = "relu") -> ProbabilisticActor:
@@ -161,8 +177,9 @@ def make_sac_trainer(cfg) -> Trainer:
     torch.set_num_threads(cfg.num_threads)
     run_dir = Path(cfg.run_dir)
 
-    # ---- env (with the learned reward on top, if any)
+    # ---- env, and the learned reward (if any) that relabels each collected batch
     env = make_sac_env(cfg, cfg.env.num_envs, cfg.seed)
+    reward = make_sac_reward(cfg, env)
     observation_dim = env.observation_spec["observation"].shape[-1]
     action_spec = env.action_spec_unbatched
 
@@ -170,10 +187,12 @@ def make_sac_trainer(cfg) -> Trainer:
     actor = make_sac_actor(observation_dim, action_spec, cfg.model.hidden_sizes, cfg.model.activation)
     qvalue = make_sac_qvalue(observation_dim, action_spec.shape[-1], cfg.model.hidden_sizes, cfg.model.activation)
 
-    # ---- collector: uniformly random actions for the first init_random_frames, then the sampled policy
+    # ---- collector: uniformly random actions for the first init_random_frames, then the sampled policy;
+    # the learned reward labels each batch with the model's current weights
     collector = Collector(
         env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=cfg.collector.total_frames,
         init_random_frames=cfg.collector.init_random_frames,
+        postproc=None if reward is None else CollectedBatches(reward),
     )
 
     # ---- buffer: memory-mapped, uniform sampling; saved with the checkpoint (TorchRL's dumps)
@@ -222,7 +241,7 @@ def make_sac_trainer(cfg) -> Trainer:
         until = cfg.collector.init_random_frames + cfg.feedback.unsupervised_frames
         StateEntropyReward(buffer, until, k=cfg.feedback.entropy_k).register(trainer)
     if cfg.feedback.budget:
-        FeedbackHook.from_config(cfg, buffer, env.transform[-1]).register(trainer)
+        FeedbackHook.from_config(cfg, buffer, reward).register(trainer)
     EpisodeStats().register(trainer)
     OptimizationStats().register(trainer)
     if cfg.eval.every_frames:
