@@ -166,10 +166,11 @@ class DemoPlanner(Planner):
     Histories are matched to demonstration windows in normalised space: the distance of a
     history to the window of demo ``n`` ending at time ``t`` is the sum over the ``H``
     positions of squared Euclidean distances, demo windows being padded at the start with
-    the demo's first state (:func:`window_indices`). One call compares every history with
-    every demo window at once: ``B * H * N * T`` floats, about 80 MB for 2,000 histories
-    against 10 demos of 500 states, so relabel long trajectories in pieces (and with
-    hundreds of demos, search a time window: see :class:`~pipeline.planners.MeanPath`).
+    the demo's first state (:func:`window_indices`). Histories are searched
+    :attr:`search_rows` at a time, so that their ``[rows, H * N * T]`` distances stay in the
+    CPU's cache (a whole PPO batch at once, 2,048 histories against 10 demos: 41 MB, took
+    1.3-1.5x as long); with hundreds of demos, search a time window
+    (:class:`~pipeline.planners.MeanPath`).
 
     Args:
         demos (torch.Tensor): ``[N, T, D]`` demonstration states.
@@ -185,13 +186,40 @@ class DemoPlanner(Planner):
         self._refresh_search_cache()
         self.register_load_state_dict_post_hook(lambda module, _: module._refresh_search_cache())
 
+    @property
+    def search_rows(self) -> int:
+        """Histories searched at once: ~256K distances (1 MB), and at least a batch of 16 envs."""
+        return max(16, (1 << 18) // (self.history_length * self.num_demos * self.demo_length))
+
+    def forward(self, history: torch.Tensor, step: torch.Tensor | None = None) -> torch.Tensor:
+        rows = self.search_rows
+        if history.shape[:-2].numel() <= rows:
+            return super().forward(history, step)
+        flat, flat_step = history.reshape(-1, *history.shape[-2:]), None if step is None else step.reshape(-1)
+        pieces = [
+            super(DemoPlanner, self).forward(part, None if flat_step is None else flat_step[start:start + rows])
+            for start, part in zip(range(0, len(flat), rows), flat.split(rows))
+        ]
+        return torch.cat(pieces).reshape(*history.shape[:-2], self.horizon, self.state_dim)
+
     def _refresh_search_cache(self) -> None:
-        """Normalised demo states ``[D, N * T]`` and their squared norms, computed once, not per step."""
-        flat = self.normalize(self.demos).reshape(-1, self.state_dim)
+        """Normalised demo states ``[D', N * T]`` and their squared norms, computed once, not per step.
+
+        A dimension on which all demo states agree (Meta-World's absent second object, a
+        fixed goal coordinate: 25-28 of the 39 on window-open and drawer-open) adds the same
+        amount to a query's distance to every demo state, so it cannot change which is
+        nearest: the search reads only the ``D'`` dimensions that vary.
+        """
+        normalized = self.normalize(self.demos)
+        flat = normalized.reshape(-1, self.state_dim)
+        varying = (flat.amax(0) > flat.amin(0)).nonzero().flatten()
+        varying = varying if len(varying) else torch.zeros(1, dtype=torch.long)  # all equal: any one dim
+        self.register_buffer("_search_dims", varying, persistent=False)
+        flat = flat[:, varying]
         self.register_buffer("_flat_demos_t", flat.T.contiguous(), persistent=False)
         self.register_buffer("_flat_demo_sq_norms", flat.square().sum(-1), persistent=False)
-        # Searches over a time range (MeanPath's time_window) read a time-major [T, N, D] copy.
-        time_major = self.normalize(self.demos).transpose(0, 1).contiguous() if self._searches_time_ranges else None
+        # Searches over a time range (MeanPath's time_window) read a time-major [T, N, D'] copy.
+        time_major = normalized[..., varying].transpose(0, 1).contiguous() if self._searches_time_ranges else None
         self.register_buffer("_time_major", time_major, persistent=False)
         self.register_buffer("_time_major_sq_norms", None if time_major is None else time_major.square().sum(-1),
                              persistent=False)
@@ -216,22 +244,25 @@ class DemoPlanner(Planner):
 
     def _window_distances(self, history: torch.Tensor, start: int = 0, stop: int | None = None) -> torch.Tensor:
         """``[B, N, stop - start]`` squared distance of each ``[B, H, D]`` history to the demo
-        windows ending at times ``start, ..., stop - 1`` (all times by default)."""
+        windows ending at times ``start, ..., stop - 1`` (all times by default), less a
+        per-history constant: its squared norm, and the dimensions all demo states share
+        (:meth:`_refresh_search_cache`). The order of the demo windows is the distances'."""
         batch, stop = history.shape[0], self.demo_length if stop is None else stop
         first = max(0, start - self.history_length + 1)  # the windows reach back H - 1 states
-        queries = self.normalize(history).reshape(-1, self.state_dim)
+        dims = len(self._search_dims)
+        queries = self.normalize(history)[..., self._search_dims].reshape(-1, dims)
         time_major = (first, stop) != (0, self.demo_length) and self._time_major is not None
         if time_major:  # a range of times is one contiguous block of the time-major copy
-            demos_t = self._time_major[first:stop].reshape(-1, self.state_dim).T
+            demos_t = self._time_major[first:stop].reshape(-1, dims).T
             sq_norms = self._time_major_sq_norms[first:stop].reshape(-1)
         else:
             demos_t, sq_norms = self._flat_demos_t, self._flat_demo_sq_norms
             if (first, stop) != (0, self.demo_length):
-                demos_t = demos_t.view(self.state_dim, self.num_demos, -1)[:, :, first:stop].reshape(self.state_dim, -1)
+                demos_t = demos_t.view(dims, self.num_demos, -1)[:, :, first:stop].reshape(dims, -1)
                 sq_norms = sq_norms.view(self.num_demos, -1)[:, first:stop].reshape(-1)
-        # |q - d|^2 = |q|^2 + |d|^2 - 2 q.d as one matrix product (the cost of a step).
+        # |q - d|^2 - |q|^2 = |d|^2 - 2 q.d as one matrix product (the cost of a search); |q|^2 is the
+        # same for every demo state, so the nearest ones do not depend on it.
         per_state = torch.addmm(sq_norms, queries, demos_t, alpha=-2.0)
-        per_state = per_state.add_(queries.square().sum(-1, keepdim=True)).clamp_min_(0.0)
         if time_major:
             per_state = per_state.reshape(batch, self.history_length, stop - first, self.num_demos).transpose(-1, -2)
         else:
