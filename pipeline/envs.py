@@ -56,7 +56,9 @@ __all__ = [
     "mujoco_state",
     "set_mujoco_state",
     "MetaWorldInfoReader",
+    "goal_variations",
     "make_gym_env",
+    "batch_gym_envs",
     "make_env",
     "make_batched_env",
     "make_multitask_env",
@@ -172,7 +174,7 @@ class RecordMujocoState(gym.Wrapper):
 
 
 @functools.lru_cache(maxsize=64)
-def _goal_variations(task: str, seed: int) -> tuple:
+def goal_variations(task: str, seed: int) -> tuple:
     """MT1's 50 goal variations of ``task`` for ``seed`` (cached: building them takes ~0.8 s)."""
     return tuple(metaworld.MT1(task, seed=seed).train_tasks)
 
@@ -184,20 +186,24 @@ def make_gym_env(
     max_episode_steps: int = MAX_EPISODE_STEPS,
     render_mode: str | None = None,
     record_state: bool = False,
+    reset: bool = True,
 ) -> gym.Env:
     """A plain gymnasium env for one Meta-World task: ``TimeLimit``, :class:`GoalVariation` (and :class:`RecordMujocoState`).
 
     ``seed`` picks the 50 goal variations (as ``metaworld.MT1(task, seed)`` does) and seeds
     the env; the same seed gives the same goals and the same first observation.
+    ``reset=False`` skips that first reset (~60 steps' worth) for a caller that resets with a seed
+    before stepping.
     """
     check_task(task)
     env = metaworld.ALL_V3_ENVIRONMENTS[task](render_mode=render_mode)
     env.seed(seed)
     env = gym.wrappers.TimeLimit(env, max_episode_steps)
-    env = GoalVariation(env, _goal_variations(task, seed), goal_index)
+    env = GoalVariation(env, goal_variations(task, seed), goal_index)
     if record_state:
         env = RecordMujocoState(env)
-    env.reset(seed=seed)
+    if reset:
+        env.reset(seed=seed)
     return env
 
 
@@ -296,9 +302,19 @@ def _vector_env(task: str, num_envs: int, seed: int, goal_index: int | None, max
                 record_state: bool = False, bounds: tuple[np.ndarray, np.ndarray] | None = None) -> GymWrapper:
     # All sub-envs share the goal variations of ``seed``; the vector env's reset(seed)
     # seeds sub-env i with seed + i, so each draws its own sequence of goals.
-    fns = [lambda: make_gym_env(task, seed, goal_index, max_episode_steps, record_state=record_state)] * num_envs
-    vector = gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED)
-    return _wrap(vector, (num_envs,), vector.envs[0], record_state, bounds)
+    gym_envs = [make_gym_env(task, seed, goal_index, max_episode_steps, record_state=record_state) for _ in range(num_envs)]
+    return batch_gym_envs(gym_envs, record_state, bounds)
+
+
+def batch_gym_envs(gym_envs: Sequence[gym.Env], record_state: bool = False,
+                   bounds: tuple[np.ndarray, np.ndarray] | None = None) -> GymWrapper:
+    """Built gym envs of one task as one TorchRL env of batch ``[len(gym_envs)]`` (a ``SyncVectorEnv``, autoreset off).
+
+    Without the standard transforms, so a caller that keeps envs across rollouts picks its own.
+    """
+    vector = gym.vector.SyncVectorEnv([lambda env=env: env for env in gym_envs],
+                                      autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+    return _wrap(vector, (len(gym_envs),), vector.envs[0], record_state, bounds)
 
 
 def make_batched_env(

@@ -145,3 +145,21 @@ def test_shards_stepped_together_or_alone_give_the_same_bytes(dataset, tmp_path,
     together = _collect(tmp_path / "together", policy_mix={**MIX, "expert_other_goal": 2}, action_noise_std=0.1, goal_index=4)
     assert (alone.episodes() == together.episodes()).all()
     assert (_collect(tmp_path / "again").episodes() == dataset.episodes()).all()  # random goals on the reused envs
+
+
+def test_one_reset_per_episode(tmp_path, monkeypatch):
+    """The Collector's own resets (when it is built, when a batch ends) are skipped: a Meta-World reset costs ~60 steps."""
+    from pipeline.data.collect import shard_seed
+    from pipeline.envs import GoalVariation
+
+    seeds = []
+    real_reset = GoalVariation.reset
+
+    def counting_reset(self, **kwargs):
+        seeds.append(kwargs.get("seed"))
+        return real_reset(self, **kwargs)
+
+    monkeypatch.setattr(GoalVariation, "reset", counting_reset)
+    monkeypatch.setattr(collect_module, "_pool", None)  # the pool's envs are built here, not reset when built
+    _collect(tmp_path / "counted", goal_index=4)
+    assert seeds == [shard_seed(0, 0), shard_seed(0, 0) + 1, shard_seed(0, 1), shard_seed(0, 2), shard_seed(0, 2) + 1]

@@ -10,10 +10,12 @@ episodes side by side, each shard's rows acting with its own policy through
 :class:`~pipeline.experts.BehaviourMix`), and the batched env with its Collector is kept
 per process and re-targeted to the next dataset's goal variations instead of being
 rebuilt (and the pool's envs copy one compiled MuJoCo model): TorchRL's cost per batched
-step and MuJoCo's model loading (~0.13 s per env) are paid once for many episodes. The
-data is the same as one rollout per shard on fresh envs (rows are reset with their shard's
-seeds, and a Meta-World reset does not depend on the env's past; checked byte for byte
-against goal shards built one rollout per shard).
+step and MuJoCo's model loading (~0.13 s per env) are paid once for many episodes. A row is
+reset once per episode, with its seed (:class:`_PooledEnv` skips the resets the Collector
+does on its own; a Meta-World reset costs ~60 steps). The data is the same as one rollout
+per shard on fresh envs (rows are reset with their shard's seeds, and a Meta-World reset
+does not depend on the env's past; checked byte for byte against goal shards built one
+rollout per shard).
 """
 from __future__ import annotations
 
@@ -32,7 +34,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyMemmapStorage, ReplayBuffer
-from torchrl.envs import TransformedEnv
+from torchrl.envs import Compose, DoubleToFloat, InitTracker, StepCounter, TransformedEnv
 from tqdm import tqdm
 
 from pipeline.data.episodes import (
@@ -46,21 +48,14 @@ from pipeline.data.episodes import (
     read_metadata,
 )
 from pipeline.io import write_json_atomic
-from pipeline.envs import (
-    MAX_EPISODE_STEPS,
-    _goal_variations,
-    _standard_transforms,
-    _wrap,
-    check_task,
-    make_batched_env,
-    make_gym_env,
-)
+from pipeline.envs import MAX_EPISODE_STEPS, batch_gym_envs, check_task, goal_variations, make_batched_env, make_gym_env
 from pipeline.experts import POLICY_LABELS, BehaviourMix, make_behaviour_policy
 
 __all__ = ["ROLLOUT_ENVS", "collect_episodes", "shard_plan", "shard_seed"]
 
 #: Episodes stepped side by side in one rollout (whole shards, at least one shard); 52 (a
-#: whole preference-set goal shard) measured no faster.
+#: whole preference-set goal shard) measured no faster: fewer batched steps, but each env's
+#: step slows down as more envs take turns.
 ROLLOUT_ENVS = 20
 
 _PACKAGES = ("rewardpipe", "torch", "torchrl", "tensordict", "gymnasium", "metaworld", "mujoco", "numpy")
@@ -162,32 +157,78 @@ def _pack(shards: list[dict], max_envs: int) -> list[list[dict]]:
     return groups
 
 
-class _BatchedRollout:
-    """``rows`` pooled gym envs of one task as a batched env, its Collector and a :class:`BehaviourMix`."""
+#: What the rows' info is read for (:class:`~pipeline.envs.MetaWorldInfoReader`).
+_INFO_KEYS = ("success", "goal_index")
 
-    def __init__(self, gym_envs: list, max_episode_steps: int):
-        vector = gym.vector.SyncVectorEnv([lambda env=env: env for env in gym_envs],
-                                          autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+
+class _PooledEnv(gym.Wrapper):
+    """A pooled env as the builder's rows need it: reset only when the builder asks, info cut to what is read.
+
+    Every rollout resets its rows with their seeds before stepping them, so the resets the
+    Collector does on its own (when it is built, and when a batch's episodes end) would be
+    thrown away, and a Meta-World reset costs as much as ~60 steps: an unseeded reset is skipped
+    (its observation, zeros, is never acted on) unless :attr:`unseeded_resets` is set. The
+    vector env gathers every info key of every row at every step; Meta-World writes 7 more.
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.unseeded_resets = False
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is None and not self.unseeded_resets:
+            return np.zeros(self.observation_space.shape, self.observation_space.dtype), {}
+        obs, info = self.env.reset(seed=seed, options=options)
+        return obs, {key: info[key] for key in _INFO_KEYS if key in info}
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, {key: info[key] for key in _INFO_KEYS if key in info}
+
+
+class _BatchedRollout:
+    """``rows`` pooled envs of one task as a batched env, its Collector and a :class:`BehaviourMix`.
+
+    The transforms are the stored keys' (float32 observations, ``step_count``) and ``is_init``,
+    which the other-goal expert reads.
+    """
+
+    def __init__(self, gym_envs: list[_PooledEnv], max_episode_steps: int):
+        self.gym_envs = gym_envs
         self.shape = (len(gym_envs), max_episode_steps)
-        self.env = TransformedEnv(_wrap(vector, (len(gym_envs),), gym_envs[0]), _standard_transforms())
+        self.env = TransformedEnv(batch_gym_envs(gym_envs), Compose(DoubleToFloat(), InitTracker(), StepCounter()))
         self.policy = BehaviourMix()
-        self.collector = Collector(self.env, self.policy, frames_per_batch=math.prod(self.shape), total_frames=-1)
+        self.collector = Collector(self.env, self.policy, frames_per_batch=math.prod(self.shape), total_frames=-1,
+                                   track_traj_ids=False)
         self.batches = iter(self.collector)
         self._fake = self.env.fake_tensordict()
 
     def run(self, task: str, seed: int, goal_index: int | None, policies: list, row_seeds: list[int]) -> TensorDict:
         """One episode per row: the goal variations of ``seed`` (as ``make_gym_env``), rows reset with ``row_seeds``."""
-        for gym_env in self.env.base_env._env.envs:  # the GoalVariation wrappers
-            gym_env.tasks = list(_goal_variations(task, seed))
-            gym_env.fixed_goal = goal_index
-            gym_env.goal_index = 0 if goal_index is None else goal_index
+        for gym_env in self.gym_envs:
+            goals = gym_env.env  # the GoalVariation wrapper
+            goals.tasks = list(goal_variations(task, seed))
+            goals.fixed_goal = goal_index
+            goals.goal_index = 0 if goal_index is None else goal_index
         self.policy.set_groups(policies)
         self.policy(self._fake.clone())  # a new Collector per shard ran its policy once: the streams start one step in
         self.collector.reset(seed=row_seeds)
         if goal_index is None:  # one rollout per shard on fresh envs drew each episode's goal at its third reset
-            self.collector.reset()
-            self.collector.reset()
+            with self._unseeded_resets():
+                self.collector.reset()
+                self.collector.reset()
         return next(self.batches).reshape(*self.shape)
+
+    @contextlib.contextmanager
+    def _unseeded_resets(self):
+        """Unseeded resets that do reset: a random-goal dataset's goal is drawn at every reset."""
+        for gym_env in self.gym_envs:
+            gym_env.unseeded_resets = True
+        try:
+            yield
+        finally:
+            for gym_env in self.gym_envs:
+                gym_env.unseeded_resets = False
 
 
 @contextlib.contextmanager
@@ -223,8 +264,9 @@ class _EnvPool:
 
     def rollout(self, rows: int) -> _BatchedRollout:
         with _compiled_once():
-            while len(self.gym_envs) < rows:
-                self.gym_envs.append(make_gym_env(self.key[0], goal_index=0, max_episode_steps=self.key[1]))
+            while len(self.gym_envs) < rows:  # not reset here: every rollout resets its rows with their seeds
+                self.gym_envs.append(_PooledEnv(make_gym_env(self.key[0], goal_index=0, max_episode_steps=self.key[1],
+                                                             reset=False)))
         if rows not in self.rollouts:
             self.rollouts[rows] = _BatchedRollout(self.gym_envs[:rows], self.key[1])
         return self.rollouts[rows]
