@@ -174,16 +174,22 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads, the same for both")
     parser.add_argument("--clock", choices=CLOCKS, default="wall", help="cpu: this process's CPU time (shared cores)")
+    parser.add_argument("--cleanrl-default", action="store_true",
+                        help="also time the plain loop with CleanRL's default of 1 env (not the target's comparison)")
     args = parser.parse_args()
     clock = CLOCKS[args.clock]
     torch.set_num_threads(args.threads)
 
-    best = {"rewardpipe": 0.0, "plain": 0.0}
+    best = {"rewardpipe": 0.0, "plain": 0.0, "plain_1_env": 0.0}
     with tempfile.TemporaryDirectory() as tmp:
         for repeat in range(args.repeats):
-            cfg = ppo_config(args.task, args.num_envs, (args.warmup + args.batches) * 2048, f"{tmp}/run{repeat}")
+            frames = (args.warmup + args.batches) * 2048
+            cfg = ppo_config(args.task, args.num_envs, frames, f"{tmp}/run{repeat}")
             best["rewardpipe"] = max(best["rewardpipe"], rewardpipe_ppo(cfg, args.warmup, args.batches, clock))
             best["plain"] = max(best["plain"], plain_ppo(cfg, args.warmup, args.batches, clock))
+            if args.cleanrl_default:  # CleanRL's own num_envs=1, the loop its users run
+                one_env = ppo_config(args.task, 1, frames, f"{tmp}/one{repeat}")
+                best["plain_1_env"] = max(best["plain_1_env"], plain_ppo(one_env, args.warmup, args.batches, clock))
 
     ratio = best["rewardpipe"] / best["plain"]
     print(f"task {args.task}, {args.num_envs} envs, {args.batches} batches of 2048 frames after {args.warmup} "
@@ -191,11 +197,16 @@ def main() -> None:
     print(f"{'PPO training (collection + GAE + 10 x 32 updates)':52s} {'frames/s':>9s} {'vs plain':>9s}")
     print(f"{'rewardpipe (TorchRL Collector, ClipPPOLoss, Trainer)':52s} {best['rewardpipe']:9.0f} {ratio:8.2f}x")
     print(f"{'plain single-file PyTorch loop (CleanRL-style)':52s} {best['plain']:9.0f} {1.0:8.2f}x")
-    print(json.dumps({
+    summary = {
         "task": args.task, "num_envs": args.num_envs, "batches": args.batches, "threads": args.threads, "clock": args.clock,
         "rewardpipe_fps": round(best["rewardpipe"]), "plain_fps": round(best["plain"]),
         "ratio": round(ratio, 3), "target_ge_1.0x": ratio >= 1.0,
-    }))
+    }
+    if args.cleanrl_default:
+        print(f"{'  the same loop with 1 env (CleanRL default)':52s} {best['plain_1_env']:9.0f} "
+              f"{best['plain_1_env'] / best['plain']:8.2f}x   (rewardpipe: {best['rewardpipe'] / best['plain_1_env']:.2f}x it)")
+        summary |= {"plain_1_env_fps": round(best["plain_1_env"]), "ratio_vs_1_env": round(best["rewardpipe"] / best["plain_1_env"], 3)}
+    print(json.dumps(summary))
 
 
 if __name__ == "__main__":
