@@ -16,4 +16,4 @@ for experiment in retrieval vanilla; do
       run_dir=runs/quickstart/$experiment
 done
 # 3. Success rate and environment return against frames, PNG and PDF, and the table.
-.venv/bin/rewardpipe plot "runs=[runs/quickstart/retrieval,runs/quickstart/vanilla]" "group_by=[name]" out=runs/quickstart/figures
+.venv/bin/rewardpipe plot "runs=[runs/quickstart/retrieval,runs/quickstart/vanilla]" "group_by=[name]" "windows=[[$((FRAMES / 2)),$FRAMES]]" out=runs/quickstart/figures
