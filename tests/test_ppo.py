@@ -219,3 +219,11 @@ def test_bad_config_is_one_line_before_training(override, message, tmp_path, cap
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
     assert not (tmp_path / "run").exists()
+
+
+def test_a_checkpoint_missing_a_part_of_the_trainer_is_a_one_line_error(tmp_path):
+    """E.g. a run written before return scaling moved into the Trainer: the error names the checkpoint, no traceback."""
+    run_dir = tmp_path / "run"
+    train_ppo(small_config(run_dir, "env.normalize_rewards=false", "collector.total_frames=256", "eval.every_frames=0"))
+    with pytest.raises(ValueError, match=r"cannot resume from .*checkpoint-000000000256: .*return_scaling.*pick another run_dir"):
+        make_ppo_trainer(small_config(run_dir, "collector.total_frames=256", "eval.every_frames=0"))

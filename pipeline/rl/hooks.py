@@ -31,6 +31,7 @@ from torch import nn
 from torchrl.data import ReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.checkpoint import CheckpointError
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 from torchrl.trainers import Trainer, TrainerHookBase
 
@@ -344,7 +345,11 @@ def resume(trainer: Trainer) -> bool:
     """
     if trainer.checkpoint_rotation is None or trainer.checkpoint_rotation.latest() is None:
         return False
-    trainer.load_from_file(trainer.checkpoint_rotation.directory, weights_only=True)
+    try:
+        trainer.load_from_file(trainer.checkpoint_rotation.directory, weights_only=True)
+    except CheckpointError as error:  # e.g. a run of an older rewardpipe, whose Trainer held other parts
+        raise ValueError(f"cannot resume from {trainer.checkpoint_rotation.latest()}: {error}; "
+                         "resume it with the rewardpipe that wrote it, or pick another run_dir") from None
     if isinstance(trainer.logger, CSVLogger):
         _drop_rows_after(Path(trainer.logger.experiment.log_dir) / "scalars", trainer.collected_frames)
     return True
