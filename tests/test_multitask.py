@@ -12,7 +12,7 @@ from pipeline.planners import MeanPath, Retrieval
 from pipeline.planners.build import make_planner
 from pipeline.planners.multi_task import PerTaskPlanner
 from pipeline.rl import make_ppo_env, make_ppo_reward, make_reward_transform, train_ppo
-from tests.test_ppo import SMALL, read_csv, small_config
+from tests.test_ppo import read_csv, small_config
 from transforms import SubgoalReward
 
 TWO = ["reach-v3", "drawer-open-v3"]
