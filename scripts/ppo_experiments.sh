@@ -3,6 +3,7 @@
 # Every run resumes from its checkpoint if killed, and a finished run is skipped: run it again.
 #   TASK=window-open-v3 bash scripts/ppo_experiments.sh
 #   TASK=drawer-open-v3 VARIANTS="vanilla report_cosine" bash scripts/ppo_experiments.sh
+#   FRAMES=51200 OUT=runs/train-50k/window-open-v3 FIGURES=docs/figures/window-open-v3-50k bash scripts/ppo_experiments.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RP=${REWARDPIPE:-.venv/bin/rewardpipe}
@@ -10,6 +11,7 @@ TASK=${TASK:-window-open-v3}
 SEEDS=${SEEDS:-1,2,3}
 FRAMES=${FRAMES:-153600}
 OUT=${OUT:-runs/train/$TASK}
+FIGURES=${FIGURES:-docs/figures/$TASK}
 VARIANTS=${VARIANTS:-"vanilla report_cosine report_cosine_potential report_mse mse_similarity retrieval subgoals_10_weighted demos_400 transfer"}
 for variant in $VARIANTS; do
   case $variant in  # the potential-based variant is report_cosine with one more override
@@ -20,4 +22,4 @@ for variant in $VARIANTS; do
       "run_dir=$OUT/\${name}-seed\${seed}" hydra.sweep.dir=runs/train-multirun/$TASK/$variant
 done
 $RP plot "runs_glob=$OUT/*-seed*" "group_by=[name]" \
-    "metrics=[train/episode_success,eval/success_rate,train/episode_return]" out=docs/figures/$TASK
+    "metrics=[train/episode_success,eval/success_rate,train/episode_return]" out=$FIGURES
