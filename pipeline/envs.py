@@ -7,8 +7,9 @@ and :func:`make_batched_env` wrap it for TorchRL with the fixes Meta-World needs
 - observations are float64 and the goal (``obs[36:39]``) is declared bounded to
   ``[0, 0]`` while it is not: the spec is rebuilt from the task's real bounds and the
   observation cast to float32;
-- ``success`` lives in the info dict as a Python float: :class:`MetaWorldInfoReader`
-  reads it, and the goal variation index, with float32 / int64 specs;
+- ``success`` lives in the info dict as a Python float: it is read, with the goal
+  variation index, into float32 / int64 entries (:class:`MetaWorldInfoReader` for one env
+  under ``GymWrapper``; :class:`BatchedMetaWorldEnv` steps a batch of them itself);
 - episodes end only by truncation at ``max_episode_steps``: ``truncated`` is set,
   ``terminated`` never is, so value targets must bootstrap at the end of an episode.
 
@@ -27,11 +28,12 @@ import gymnasium as gym
 import metaworld
 import numpy as np
 import torch
-from tensordict import TensorDictBase
-from torchrl.data import Bounded, Composite, Unbounded
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import (
     Compose,
     DoubleToFloat,
+    EnvBase,
     GymWrapper,
     InitTracker,
     ParallelEnv,
@@ -56,6 +58,7 @@ __all__ = [
     "mujoco_state",
     "set_mujoco_state",
     "MetaWorldInfoReader",
+    "BatchedMetaWorldEnv",
     "goal_variations",
     "make_gym_env",
     "batch_gym_envs",
@@ -207,31 +210,30 @@ def make_gym_env(
     return env
 
 
-class MetaWorldInfoReader(BaseInfoDictReader):
-    """Reads ``success`` (float32) and ``goal_index`` (int64) from Meta-World's info dict.
+#: What is read from Meta-World's info dict: key -> (dtype, size); missing values (a reset's ``success``) read as 0.
+_INFO_KEYS: dict[str, tuple[torch.dtype, int]] = {"success": (torch.float32, 1), "goal_index": (torch.int64, 1)}
 
-    Works for a single env (Python floats) and a vector env (arrays); missing values
+
+def _info_keys(state_size: int) -> dict[str, tuple[torch.dtype, int]]:
+    return _INFO_KEYS | ({MUJOCO_STATE_KEY: (torch.float32, state_size)} if state_size else {})
+
+
+class MetaWorldInfoReader(BaseInfoDictReader):
+    """Reads ``success`` (float32) and ``goal_index`` (int64) from a single Meta-World env's info dict.
+
+    Its values are Python floats (TorchRL's default reader fails on them); missing values
     (Meta-World's reset info has no ``success``) read as zeros. ``state_size > 0`` also reads
     :class:`RecordMujocoState`'s ``mujoco_state`` (float32 ``[state_size]``).
     """
 
-    def __init__(self, batch_size: Sequence[int] = (), state_size: int = 0):
-        self.batch_size = torch.Size(batch_size)
-        self.keys = {"success": (torch.float32, 1), "goal_index": (torch.int64, 1)}
-        if state_size:
-            self.keys[MUJOCO_STATE_KEY] = (torch.float32, state_size)
-        self._info_spec = Composite(
-            {key: Unbounded((*self.batch_size, size), dtype=dtype) for key, (dtype, size) in self.keys.items()},
-            shape=self.batch_size,
-        )
+    def __init__(self, state_size: int = 0):
+        self.keys = _info_keys(state_size)
+        self._info_spec = Composite({key: Unbounded((size,), dtype=dtype) for key, (dtype, size) in self.keys.items()})
 
     def __call__(self, info_dict: dict[str, Any], tensordict: TensorDictBase) -> TensorDictBase:
         for key, (dtype, size) in self.keys.items():
             value = info_dict.get(key)
-            if value is None:
-                tensor = torch.zeros((*self.batch_size, size), dtype=dtype)
-            else:
-                tensor = torch.as_tensor(np.asarray(value), dtype=dtype).reshape(*self.batch_size, size)
+            tensor = torch.zeros(size, dtype=dtype) if value is None else torch.as_tensor(np.asarray(value), dtype=dtype).reshape(size)
             tensordict.set(key, tensor)
         return tensordict
 
@@ -249,31 +251,20 @@ def _observation_bounds(gym_env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
-def _wrap(gym_env: gym.Env, batch_size: Sequence[int], bounds_from: gym.Env, record_state: bool = False,
-          bounds: tuple[np.ndarray, np.ndarray] | None = None) -> GymWrapper:
+def _wrap(gym_env: gym.Env, record_state: bool = False) -> GymWrapper:
+    """A single gym env as TorchRL's ``GymWrapper``, with the info reader and the true observation bounds."""
     env = GymWrapper(gym_env)
-    env.set_info_dict_reader(MetaWorldInfoReader(batch_size, mujoco_state(bounds_from).size if record_state else 0))
-    low, high = _observation_bounds(bounds_from) if bounds is None else bounds
-    shape = (*batch_size, OBS_DIM)
+    env.set_info_dict_reader(MetaWorldInfoReader(mujoco_state(gym_env).size if record_state else 0))
+    low, high = _observation_bounds(gym_env)
     spec = env.observation_spec.clone()
-    spec["observation"] = Bounded(
-        low=torch.as_tensor(low, dtype=torch.float64).expand(shape).clone(),
-        high=torch.as_tensor(high, dtype=torch.float64).expand(shape).clone(),
-        shape=shape,
-        dtype=torch.float64,
-    )
+    spec["observation"] = Bounded(low=torch.as_tensor(low), high=torch.as_tensor(high), shape=(OBS_DIM,), dtype=torch.float64)
     env.observation_spec = spec
     return env
 
 
-def _standard_transforms() -> Compose:
-    """float32 observations, ``is_init``, ``step_count``, and the episode's env return."""
-    return Compose(
-        DoubleToFloat(),
-        InitTracker(),
-        StepCounter(),
-        RewardSum(in_keys=["reward"], out_keys=["episode_reward"]),
-    )
+def _standard_transforms(*first) -> Compose:
+    """``is_init``, ``step_count``, and the episode's env return (after ``first``)."""
+    return Compose(*first, InitTracker(), StepCounter(), RewardSum(in_keys=["reward"], out_keys=["episode_reward"]))
 
 
 def make_env(
@@ -293,28 +284,116 @@ def make_env(
         (torch.float32, torch.Size([3, 1]), 3)
     """
     gym_env = make_gym_env(task, seed, goal_index, max_episode_steps, render_mode, record_state)
-    env = TransformedEnv(_wrap(gym_env, (), gym_env, record_state), _standard_transforms())
+    env = TransformedEnv(_wrap(gym_env, record_state), _standard_transforms(DoubleToFloat()))  # float64 -> float32
     env.set_seed(seed)
     return env
 
 
 def _vector_env(task: str, num_envs: int, seed: int, goal_index: int | None, max_episode_steps: int,
-                record_state: bool = False, bounds: tuple[np.ndarray, np.ndarray] | None = None) -> GymWrapper:
-    # All sub-envs share the goal variations of ``seed``; the vector env's reset(seed)
-    # seeds sub-env i with seed + i, so each draws its own sequence of goals.
+                record_state: bool = False, bounds: tuple[np.ndarray, np.ndarray] | None = None) -> BatchedMetaWorldEnv:
+    # All rows share the goal variations of ``seed``; a reset with ``seed`` seeds row i
+    # with seed + i, so each draws its own sequence of goals.
     gym_envs = [make_gym_env(task, seed, goal_index, max_episode_steps, record_state=record_state) for _ in range(num_envs)]
     return batch_gym_envs(gym_envs, record_state, bounds)
 
 
 def batch_gym_envs(gym_envs: Sequence[gym.Env], record_state: bool = False,
-                   bounds: tuple[np.ndarray, np.ndarray] | None = None) -> GymWrapper:
-    """Built gym envs of one task as one TorchRL env of batch ``[len(gym_envs)]`` (a ``SyncVectorEnv``, autoreset off).
+                   bounds: tuple[np.ndarray, np.ndarray] | None = None) -> BatchedMetaWorldEnv:
+    """Built gym envs of one task as one TorchRL env of batch ``[len(gym_envs)]`` (a :class:`BatchedMetaWorldEnv`).
 
     Without the standard transforms, so a caller that keeps envs across rollouts picks its own.
     """
-    vector = gym.vector.SyncVectorEnv([lambda env=env: env for env in gym_envs],
-                                      autoreset_mode=gym.vector.AutoresetMode.DISABLED)
-    return _wrap(vector, (len(gym_envs),), vector.envs[0], record_state, bounds)
+    return BatchedMetaWorldEnv(gym_envs, record_state, bounds)
+
+
+class BatchedMetaWorldEnv(EnvBase):
+    """Gym envs of one Meta-World task stepped in turn, as one TorchRL env of batch ``[len(gym_envs)]``.
+
+    What ``GymWrapper`` over a gymnasium ``SyncVectorEnv`` (autoreset off) gives, with the same
+    seeds, resets and values, in ~0.2 ms less per batched step of 4 envs (a fifth of the
+    TorchRL stack PPO collects through; ``benchmarks/ppo_speed.py``): each row's step is written
+    straight into float32 arrays (the observation, with the task's true bounds; the reward)
+    and only ``success`` and ``goal_index`` (and ``mujoco_state``) are read from its info,
+    instead of gathering every info key of every row and casting float64 afterwards.
+    ``terminated`` is Meta-World's (never set); ``truncated`` is the ``TimeLimit``'s.
+
+    Seeds follow ``SyncVectorEnv.reset``: an int seeds row ``i`` with ``seed + i``, a list
+    gives each row its own, and a partial reset (``_reset``) resets only the rows it marks.
+
+    Args:
+        gym_envs (sequence of gym.Env): envs of one task (:func:`make_gym_env`).
+        record_state (bool, optional): read ``mujoco_state`` from the info
+            (:class:`RecordMujocoState`). Defaults to ``False``.
+        bounds (tuple of arrays, optional): the observation bounds. Defaults to the task's.
+    """
+
+    def __init__(self, gym_envs: Sequence[gym.Env], record_state: bool = False,
+                 bounds: tuple[np.ndarray, np.ndarray] | None = None):
+        super().__init__(batch_size=torch.Size([len(gym_envs)]))
+        self.gym_envs = list(gym_envs)
+        n = len(self.gym_envs)
+        low, high = _observation_bounds(self.gym_envs[0]) if bounds is None else bounds
+        self._info = _info_keys(mujoco_state(self.gym_envs[0]).size if record_state else 0)
+        self._arrays = {"observation": np.zeros((n, OBS_DIM), np.float32), "reward": np.zeros((n, 1), np.float32),
+                        "truncated": np.zeros((n, 1), bool)}
+        self._arrays |= {key: torch.zeros((n, size), dtype=dtype).numpy() for key, (dtype, size) in self._info.items()}
+        self.observation_spec = Composite(
+            observation=Bounded(low=torch.as_tensor(low, dtype=torch.float32).expand(n, OBS_DIM).clone(),
+                                high=torch.as_tensor(high, dtype=torch.float32).expand(n, OBS_DIM).clone(),
+                                shape=(n, OBS_DIM), dtype=torch.float32),
+            **{key: Unbounded((n, size), dtype=dtype) for key, (dtype, size) in self._info.items()},
+            shape=(n,),
+        )
+        space = self.gym_envs[0].action_space
+        self.action_spec = Bounded(low=torch.as_tensor(space.low).expand(n, ACTION_DIM).clone(),
+                                   high=torch.as_tensor(space.high).expand(n, ACTION_DIM).clone(),
+                                   shape=(n, ACTION_DIM), dtype=torch.float32)
+        self.reward_spec = Unbounded((n, 1), dtype=torch.float32)
+        self.done_spec = Composite({key: Categorical(2, (n, 1), dtype=torch.bool) for key in ("done", "terminated", "truncated")},
+                                   shape=(n,))
+
+    def _write(self, row: int, obs: np.ndarray, info: dict) -> None:
+        arrays = self._arrays
+        arrays["observation"][row] = obs
+        for key in self._info:
+            arrays[key][row] = info.get(key, 0)
+
+    def _output(self, keys: Sequence[str]) -> TensorDict:
+        out = TensorDict({key: torch.from_numpy(self._arrays[key].copy()) for key in keys}, batch_size=self.batch_size)
+        truncated = out.get("truncated")
+        out.set("terminated", torch.zeros_like(truncated))
+        out.set("done", truncated.clone())
+        return out
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDict:
+        actions, arrays = tensordict.get("action").numpy(), self._arrays
+        for row, env in enumerate(self.gym_envs):
+            obs, reward, _, truncated, info = env.step(actions[row])
+            self._write(row, obs, info)
+            arrays["reward"][row], arrays["truncated"][row] = reward, truncated
+        return self._output(("observation", "reward", "truncated", *self._info))
+
+    def _reset(self, tensordict: TensorDictBase | None = None, seed: int | Sequence[int | None] | None = None,
+               **kwargs) -> TensorDict:
+        n = len(self.gym_envs)
+        seeds = [seed + row for row in range(n)] if isinstance(seed, int) else list(seed or [None] * n)
+        if len(seeds) != n:
+            raise ValueError(f"a reset of {n} envs takes {n} seeds, got {len(seeds)}")
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        rows = range(n) if mask is None else mask.reshape(n).nonzero().flatten().tolist()
+        self._arrays["truncated"][rows] = False
+        for row in rows:
+            obs, info = self.gym_envs[row].reset(seed=seeds[row])
+            self._write(row, obs, info)
+        return self._output(("observation", "truncated", *self._info))
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._reset(seed=seed)
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        for env in self.gym_envs:
+            env.close()
+        super().close(raise_if_closed=raise_if_closed)
 
 
 def make_batched_env(
@@ -328,9 +407,9 @@ def make_batched_env(
 ) -> TransformedEnv:
     """``num_envs`` copies of a task stepped as one batch; ``num_workers > 1`` spreads them over processes.
 
-    In one process the envs are a gymnasium ``SyncVectorEnv`` with autoreset disabled
-    (TorchRL resets finished envs itself); with workers it is a ``ParallelEnv`` of such
-    vector envs, batch shape ``[num_workers, num_envs // num_workers]``.
+    In one process the envs are one :class:`BatchedMetaWorldEnv` (TorchRL resets finished
+    envs itself); with workers it is a ``ParallelEnv`` of them, batch shape
+    ``[num_workers, num_envs // num_workers]``.
     Learned-reward transforms belong on top of the result, not inside the workers.
     """
     check_task(task)
@@ -382,12 +461,11 @@ def make_multitask_env(
 
     Batch shape ``[len(tasks), num_envs // len(tasks)]``: row ``i`` runs ``tasks[i]``, its
     observation is ``OBS_DIM + len(tasks)`` floats, the last ones :class:`~transforms.TaskOneHot`'s
-    id (constant per env, so each task's vector env carries its own). The observation bounds are
-    the union of the tasks' (their goal spaces differ): with per-task bounds TorchRL stacks the
-    specs lazily, and DoubleToFloat then leaves the stacked bounds float64. The tasks are batched by a ``SerialEnv`` (``num_workers=1``) or a ``ParallelEnv`` of one
-    process per task (``num_workers=len(tasks)``). One ``SyncVectorEnv`` of mixed tasks also
-    builds (Meta-World declares the same spaces for every task), but under one ``GymWrapper``
-    its goal bounds and one-hot ids would have to differ per row.
+    id (constant per env, so each task's batch carries its own). The observation bounds are
+    the union of the tasks' (their goal spaces differ): with per-task bounds TorchRL would stack
+    the specs lazily. The tasks are batched by a ``SerialEnv`` (``num_workers=1``) or a ``ParallelEnv`` of one
+    process per task (``num_workers=len(tasks)``). One batch of mixed tasks would
+    build too, but its goal bounds and one-hot ids would have to differ per row.
     """
     tasks = [check_task(task) for task in tasks]
     if not tasks or len(set(tasks)) != len(tasks):

@@ -11,6 +11,7 @@ from pipeline.envs import (
     goal_positions,
     make_batched_env,
     make_env,
+    make_gym_env,
 )
 
 
@@ -44,6 +45,36 @@ def test_batched_env_specs_and_goals_per_env():
     goals = td["goal_index"][:, 0, 0]
     positions = torch.tensor(goal_positions("drawer-open-v3", 0), dtype=torch.float32)
     torch.testing.assert_close(td["observation"][:, 0, GOAL_SLICE], positions[goals], atol=1e-5, rtol=0)
+
+
+def test_batched_env_rows_are_the_gym_envs_stepped_by_hand():
+    """Row i is a gym env reset with seed + i (by ``set_seed``), then by ``reset``, stepped with that row's actions,
+    reset again when truncated."""
+    task, seed, steps, length = "window-open-v3", 5, 8, 3
+    actions = torch.rand(2, steps, 4, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    env = make_batched_env(task, num_envs=2, seed=seed, max_episode_steps=length)
+    td = env.reset()
+    rows = []
+    for t in range(steps):
+        td["action"] = actions[:, t]
+        step, td = env.step_and_maybe_reset(td)
+        rows.append(step.clone())
+    batched = torch.stack(rows, 1)
+    for row in range(2):
+        gym_env = make_gym_env(task, seed, max_episode_steps=length)
+        gym_env.reset(seed=seed + row)
+        obs, info = gym_env.reset()
+        for t in range(steps):
+            assert batched["goal_index"][row, t].item() == info["goal_index"]
+            np.testing.assert_array_equal(batched["observation"][row, t].numpy(), obs.astype(np.float32))
+            obs, reward, terminated, truncated, info = gym_env.step(actions[row, t].numpy())
+            np.testing.assert_array_equal(batched["next", "observation"][row, t].numpy(), obs.astype(np.float32))
+            assert batched["next", "reward"][row, t].item() == np.float32(reward)
+            assert batched["next", "success"][row, t].item() == info["success"]
+            assert batched["next", "truncated"][row, t].item() == truncated and not batched["next", "terminated"][row, t]
+            if truncated:
+                obs, info = gym_env.reset()
+    assert batched["next", "truncated"].sum() == 2 * (steps // length)
 
 
 def test_batched_env_across_processes():

@@ -34,7 +34,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyMemmapStorage, ReplayBuffer
-from torchrl.envs import Compose, DoubleToFloat, InitTracker, StepCounter, TransformedEnv
+from torchrl.envs import Compose, InitTracker, StepCounter, TransformedEnv
 from tqdm import tqdm
 
 from pipeline.data.episodes import (
@@ -157,18 +157,13 @@ def _pack(shards: list[dict], max_envs: int) -> list[list[dict]]:
     return groups
 
 
-#: What the rows' info is read for (:class:`~pipeline.envs.MetaWorldInfoReader`).
-_INFO_KEYS = ("success", "goal_index")
-
-
 class _PooledEnv(gym.Wrapper):
-    """A pooled env as the builder's rows need it: reset only when the builder asks, info cut to what is read.
+    """A pooled env as the builder's rows need it: reset only when the builder asks.
 
     Every rollout resets its rows with their seeds before stepping them, so the resets the
     Collector does on its own (when it is built, and when a batch's episodes end) would be
     thrown away, and a Meta-World reset costs as much as ~60 steps: an unseeded reset is skipped
-    (its observation, zeros, is never acted on) unless :attr:`unseeded_resets` is set. The
-    vector env gathers every info key of every row at every step; Meta-World writes 7 more.
+    (its observation, zeros, is never acted on) unless :attr:`unseeded_resets` is set.
     """
 
     def __init__(self, env: gym.Env):
@@ -178,25 +173,20 @@ class _PooledEnv(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is None and not self.unseeded_resets:
             return np.zeros(self.observation_space.shape, self.observation_space.dtype), {}
-        obs, info = self.env.reset(seed=seed, options=options)
-        return obs, {key: info[key] for key in _INFO_KEYS if key in info}
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        return obs, reward, terminated, truncated, {key: info[key] for key in _INFO_KEYS if key in info}
+        return self.env.reset(seed=seed, options=options)
 
 
 class _BatchedRollout:
     """``rows`` pooled envs of one task as a batched env, its Collector and a :class:`BehaviourMix`.
 
-    The transforms are the stored keys' (float32 observations, ``step_count``) and ``is_init``,
+    The transforms are the stored keys' (``step_count``) and ``is_init``,
     which the other-goal expert reads.
     """
 
     def __init__(self, gym_envs: list[_PooledEnv], max_episode_steps: int):
         self.gym_envs = gym_envs
         self.shape = (len(gym_envs), max_episode_steps)
-        self.env = TransformedEnv(batch_gym_envs(gym_envs), Compose(DoubleToFloat(), InitTracker(), StepCounter()))
+        self.env = TransformedEnv(batch_gym_envs(gym_envs), Compose(InitTracker(), StepCounter()))
         self.policy = BehaviourMix()
         self.collector = Collector(self.env, self.policy, frames_per_batch=math.prod(self.shape), total_frames=-1,
                                    track_traj_ids=False)
@@ -262,10 +252,11 @@ class _EnvPool:
         self.gym_envs: list = []
         self.rollouts: dict[int, _BatchedRollout] = {}
 
-    def rollout(self, rows: int) -> _BatchedRollout:
+    def rollout(self, rows: int, seed: int) -> _BatchedRollout:
+        """``rows`` envs; new ones are built with the goal variations of ``seed``, the ones its rollout sets (cached)."""
         with _compiled_once():
             while len(self.gym_envs) < rows:  # not reset here: every rollout resets its rows with their seeds
-                self.gym_envs.append(_PooledEnv(make_gym_env(self.key[0], goal_index=0, max_episode_steps=self.key[1],
+                self.gym_envs.append(_PooledEnv(make_gym_env(self.key[0], seed, goal_index=0, max_episode_steps=self.key[1],
                                                              reset=False)))
         if rows not in self.rollouts:
             self.rollouts[rows] = _BatchedRollout(self.gym_envs[:rows], self.key[1])
@@ -281,14 +272,14 @@ class _EnvPool:
 _pool: _EnvPool | None = None
 
 
-def _batched_rollout(task: str, rows: int, max_episode_steps: int) -> _BatchedRollout:
+def _batched_rollout(task: str, rows: int, max_episode_steps: int, seed: int) -> _BatchedRollout:
     """A rollout of ``rows`` envs from this process's pool (rebuilt when the task changes)."""
     global _pool
     if _pool is None or _pool.key != (task, max_episode_steps):
         if _pool is not None:
             _pool.close()
         _pool = _EnvPool(task, max_episode_steps)
-    return _pool.rollout(rows)
+    return _pool.rollout(rows, seed)
 
 
 def _store(root: Path, metadata: dict, shards: list[dict], batch: TensorDict, bar) -> None:
@@ -357,7 +348,7 @@ def collect_episodes(
             _store(root, metadata, [shard], batch, bar)
         env.close()
     for group in _pack(todo if num_workers == 1 else [], ROLLOUT_ENVS):
-        rollout = _batched_rollout(task, sum(shard["episodes"] for shard in group), max_episode_steps)
+        rollout = _batched_rollout(task, sum(shard["episodes"] for shard in group), max_episode_steps, seed)
         policies = [
             (make_behaviour_policy(shard["policy"], task, shard_seed(seed, int(shard["name"])), action_noise_std, epsilon),
              shard["episodes"], num_envs)
