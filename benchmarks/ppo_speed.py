@@ -115,7 +115,7 @@ def plain_ppo(cfg, warmup: int, batches: int, clock=time.perf_counter) -> float:
     actions = torch.zeros((num_steps, num_envs, act_dim))
     logprobs, rewards, values = (torch.zeros((num_steps, num_envs)) for _ in range(3))
     next_obs = torch.tensor(envs.reset(seed=cfg.seed)[0], dtype=torch.float32)
-    stamps = []
+    stamps, diagnostics = [], []
     for iteration in range(num_iterations):
         optimizer.param_groups[0]["lr"] = (1.0 - iteration / num_iterations) * cfg.optim.lr
         for step in range(num_steps):
@@ -143,12 +143,17 @@ def plain_ppo(cfg, warmup: int, batches: int, clock=time.perf_counter) -> float:
 
         b_obs, b_actions = obs.reshape(-1, obs_dim), actions.reshape(-1, act_dim)
         b_logprobs, b_advantages, b_returns, b_values = (x.reshape(-1) for x in (logprobs, advantages, returns, values))
+        clipfracs = []
         for _ in range(cfg.optim.num_epochs):
             b_inds = torch.randperm(frames_per_batch)
             for start in range(0, frames_per_batch, minibatch_size):
                 mb = b_inds[start : start + minibatch_size]
                 _, newlogprob, entropy, newvalue = agent.get_action_and_value(b_obs[mb], b_actions[mb])
-                ratio = (newlogprob - b_logprobs[mb]).exp()
+                logratio = newlogprob - b_logprobs[mb]
+                ratio = logratio.exp()
+                with torch.no_grad():  # CleanRL's diagnostics (rewardpipe logs the same)
+                    approx_kl = ((ratio - 1) - logratio).mean()
+                    clipfracs.append(((ratio - 1.0).abs() > cfg.loss.clip_epsilon).float().mean().item())
                 mb_adv = b_advantages[mb]
                 mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
                 pg_loss = torch.max(-mb_adv * ratio, -mb_adv * ratio.clamp(1 - cfg.loss.clip_epsilon, 1 + cfg.loss.clip_epsilon)).mean()
@@ -160,6 +165,7 @@ def plain_ppo(cfg, warmup: int, batches: int, clock=time.perf_counter) -> float:
                 loss.backward()
                 nn.utils.clip_grad_norm_(agent.parameters(), cfg.optim.max_grad_norm)
                 optimizer.step()
+        diagnostics.append((approx_kl.item(), float(np.mean(clipfracs))))  # what CleanRL logs per batch
         stamps.append(clock())
     envs.close()
     return batches * frames_per_batch / (stamps[warmup + batches - 1] - stamps[warmup - 1])

@@ -37,7 +37,7 @@ loss:
   lmbda: 0.95             # GAE lambda
   clip_epsilon: 0.2       # PPO ratio clip
   clip_value: true        # clip the value update to +-clip_epsilon around the old value (CleanRL: clip_vloss)
-  entropy_coef: 0.0       # entropy bonus weight
+  entropy_coef: 0.0       # entropy bonus weight (0: the entropy is not computed, nor logged as train/entropy)
   value_coef: 0.5         # value loss weight, on CleanRL's 0.5 * squared error
   normalize_advantage: true  # standardise advantages within each minibatch
 

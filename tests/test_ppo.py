@@ -140,9 +140,10 @@ def test_short_training_writes_the_logs_checkpoints_and_config(short_run):
         assert [frames for frames, _ in rows] == [256, 512], metric  # 100-step episodes end in every batch
         assert all(math.isfinite(value) for _, value in rows)
     assert all(0.0 <= value <= 1.0 for _, value in read_csv(short_run, "train/episode_success"))
-    for metric in ("train/loss_objective", "train/loss_critic", "train/entropy", "train/grad_norm", "time/fps"):
+    for metric in ("train/loss_objective", "train/loss_critic", "train/clip_fraction", "train/grad_norm", "time/fps"):
         rows = read_csv(short_run, metric)
         assert [frames for frames, _ in rows] == [256, 512] and all(math.isfinite(v) for _, v in rows), metric
+    assert not (short_run / "logs" / "scalars" / "train" / "entropy.csv").exists()  # entropy_coef 0: not computed
     assert [frames for frames, _ in read_csv(short_run, "train/optim_steps")] == [256, 512]
     assert [value for _, value in read_csv(short_run, "train/optim_steps")] == [8, 16]  # 2 epochs x 4 minibatches
     learning_rates = [value for _, value in read_csv(short_run, "train/lr")]

@@ -183,6 +183,7 @@ def make_ppo_trainer(cfg) -> Trainer:
         critic,
         clip_epsilon=cfg.loss.clip_epsilon,
         clip_value=cfg.loss.clip_value,
+        entropy_bonus=cfg.loss.entropy_coef > 0,  # CleanRL's 0 needs no entropy per minibatch (~2% of a run)
         entropy_coeff=cfg.loss.entropy_coef,
         critic_coeff=cfg.loss.value_coef / 2,  # CleanRL's value loss is 0.5 * squared error
         loss_critic_type="l2",
