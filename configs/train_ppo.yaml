@@ -77,7 +77,7 @@ reward:
 
 logger:
   backend: csv            # csv (run_dir/logs/scalars/<metric>.csv: frames,value) | tensorboard
-  video_format: pt        # evaluation videos with csv: pt (a uint8 tensor [1, T, 3, H, W]) | mp4 (needs torchcodec)
+  video_format: gif       # evaluation videos with csv: gif (plays anywhere) | pt (a uint8 tensor [1, T, 3, H, W]) | mp4 (needs torchcodec)
 
 eval:
   every_frames: 10000     # frames between evaluations with the deterministic policy; 0: none

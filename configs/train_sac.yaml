@@ -86,7 +86,7 @@ feedback:                 # online preference feedback (pipeline/rl/feedback.py)
 
 logger:
   backend: csv            # csv (run_dir/logs/scalars/<metric>.csv: frames,value) | tensorboard
-  video_format: pt        # unused by SAC (no videos yet); kept for the shared logger section
+  video_format: gif       # unused by SAC (no videos yet); kept for the shared logger section
 
 eval:
   every_frames: 5000      # frames between evaluations with the deterministic policy; 0: none

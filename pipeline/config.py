@@ -272,6 +272,7 @@ class TrainPPOConfig:
     def __post_init__(self):
         import importlib.util
 
+        from pipeline.rl.hooks import VIDEO_FORMATS
         from pipeline.rl.models import ACTIVATIONS, DISTRIBUTIONS
         from pipeline.rl.rewards import check_reward_kind
 
@@ -304,7 +305,7 @@ class TrainPPOConfig:
             ("model.activation", self.model.activation, tuple(ACTIVATIONS)),
             ("model.distribution", self.model.distribution, DISTRIBUTIONS),
             ("logger.backend", self.logger.backend, ("csv", "tensorboard")),
-            ("logger.video_format", self.logger.video_format, ("pt", "mp4")),
+            ("logger.video_format", self.logger.video_format, VIDEO_FORMATS),
         ):
             if value not in choices:
                 raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
@@ -481,6 +482,7 @@ class TrainSACConfig:
         from pipeline.envs import ACTION_DIM
         from pipeline.meta.queries import QUERY_METHODS
         from pipeline.rl.feedback import UPDATE_RULES
+        from pipeline.rl.hooks import VIDEO_FORMATS
         from pipeline.rl.models import ACTIVATIONS
 
         env, collector, fb, pref = self.env, self.collector, self.feedback, self.reward.preference
@@ -512,7 +514,7 @@ class TrainSACConfig:
             ("feedback.method", fb.method, QUERY_METHODS),
             ("feedback.update", fb.update, UPDATE_RULES),
             ("logger.backend", self.logger.backend, ("csv", "tensorboard")),
-            ("logger.video_format", self.logger.video_format, ("pt", "mp4")),
+            ("logger.video_format", self.logger.video_format, VIDEO_FORMATS),
         ):
             if value not in choices:
                 raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")

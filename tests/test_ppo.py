@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from PIL import Image
 from tensordict import TensorDict
 from torch import nn
 from torchrl.envs.utils import RandomPolicy
@@ -17,6 +18,7 @@ from torchrl.objectives.value import GAE
 from pipeline.cli import check_command_line, main
 from pipeline.envs import make_batched_env
 from pipeline.rl import ReturnScaling, make_ppo_env, make_ppo_trainer, train_ppo
+from pipeline.rl.hooks import CSVLoggerWithGif
 from pipeline.rl.models import RunningNorm
 from pipeline.rl.ppo import estimate_advantages
 
@@ -194,12 +196,36 @@ def test_a_run_dir_of_other_settings_is_refused_before_training(short_run, capsy
     assert read_csv(short_run, "train/lr")[-1][0] == 512  # nothing was trained
 
 
-def test_evaluation_video_is_rendered_off_screen(tmp_path):
+@pytest.mark.parametrize("video_format", ["gif", "pt"])
+def test_evaluation_video_is_rendered_off_screen(tmp_path, video_format):
     run_dir = tmp_path / "run"
-    train_ppo(small_config(run_dir, "collector.total_frames=256", "eval.video=true", "eval.video_steps=3"))
-    (video_file,) = (run_dir / "logs" / "videos").rglob("*.pt")
-    video = torch.load(video_file, weights_only=True)
-    assert video.dtype == torch.uint8 and video.shape[0] == 1 and video.shape[2] == 3 and video.shape[1] >= 3
+    train_ppo(small_config(run_dir, "collector.total_frames=256", "eval.video=true", "eval.video_steps=3",
+                           f"logger.video_format={video_format}"))
+    (video_file,) = (run_dir / "logs" / "videos").rglob(f"*.{video_format}")
+    if video_format == "pt":
+        video = torch.load(video_file, weights_only=True)
+        assert video.dtype == torch.uint8 and video.shape[0] == 1 and video.shape[2] == 3 and video.shape[1] >= 3
+    else:
+        with Image.open(video_file) as gif:
+            assert gif.n_frames >= 3 and min(gif.size) > 0
+            assert len(np.unique(np.asarray(gif.convert("RGB")).reshape(-1, 3), axis=0)) > 5  # a scene, not one colour
+
+
+def test_gif_video_holds_the_frames(tmp_path):
+    colours = torch.tensor([[255, 0, 0], [0, 128, 0], [10, 20, 250], [255, 255, 255]], dtype=torch.uint8)
+    video = colours[None, :, :, None, None].expand(1, 4, 3, 6, 8)  # [N, T, C, H, W]: one colour per frame
+    logger = CSVLoggerWithGif(exp_name="logs", log_dir=str(tmp_path), video_format="gif", video_fps=20)
+    logger.log_video("eval/video", video, step=7)
+    logger.log_video("eval/video", video[:, :2])
+    with Image.open(tmp_path / "logs" / "videos" / "eval" / "video_7.gif") as gif:
+        assert gif.n_frames == 4 and gif.size == (8, 6) and gif.info["duration"] == 50
+        for t, colour in enumerate(colours.tolist()):
+            gif.seek(t)
+            assert set(map(tuple, np.asarray(gif.convert("RGB")).reshape(-1, 3).tolist())) == {tuple(colour)}
+    with Image.open(tmp_path / "logs" / "videos" / "eval" / "video_0.gif") as gif:  # no step: TorchRL's counter
+        assert gif.n_frames == 2
+    with pytest.raises(ValueError, match=r"a video is a \[N, T, C, H, W\] tensor with C 1 or 3, got shape \(4, 3, 6, 8\)"):
+        logger.log_video("eval/video", video[0])
 
 
 # ---------------------------------------------------------------- config errors

@@ -20,6 +20,7 @@ count, under ``train/``, ``eval/`` and ``time/``:
 """
 from __future__ import annotations
 
+import io
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -27,6 +28,7 @@ from typing import Any
 
 import torch
 from tensordict import NestedKey, TensorDictBase
+from PIL import Image
 from torch import nn
 from torchrl.data import ReplayBuffer
 from torchrl.envs import EnvBase
@@ -38,7 +40,10 @@ from torchrl.trainers import Trainer, TrainerHookBase
 from pipeline.io import write_bytes_atomic
 from pipeline.rl.models import RunningNorm
 
-__all__ = ["ReplayBufferHook", "ObservationStatsHook", "EpisodeStats", "OptimizationStats", "Evaluation", "make_logger", "resume"]
+__all__ = [
+    "ReplayBufferHook", "ObservationStatsHook", "EpisodeStats", "OptimizationStats", "Evaluation",
+    "VIDEO_FORMATS", "CSVLoggerWithGif", "make_logger", "resume",
+]
 
 
 class _StatelessHook(TrainerHookBase):
@@ -355,8 +360,38 @@ def resume(trainer: Trainer) -> bool:
     return True
 
 
+#: ``logger.video_format`` with the CSV logger: TorchRL's (``pt``, ``mp4`` with torchcodec) and ``gif``.
+VIDEO_FORMATS = ("gif", "pt", "mp4")
+
+
+class CSVLoggerWithGif(CSVLogger):
+    """TorchRL's CSV logger that also writes videos as animated GIFs (``video_format="gif"``).
+
+    A GIF plays in any browser or image viewer and needs only Pillow (matplotlib's own
+    dependency), where TorchRL's ``mp4`` needs torchcodec and FFmpeg, and its ``pt`` a Python
+    session to look at. Files go where TorchRL puts its videos, ``videos/<tag>_<step>.gif``,
+    written atomically, at ``video_fps`` frames per second.
+    """
+
+    def log_video(self, name: str, video: torch.Tensor, step: int | None = None, **kwargs) -> None:
+        if self.video_format != "gif":
+            return super().log_video(name, video, step, **kwargs)
+        if video.dim() != 5 or video.shape[2] not in (1, 3):
+            raise ValueError(f"a video is a [N, T, C, H, W] tensor with C 1 or 3, got shape {tuple(video.shape)}")
+        experiment = self.experiment
+        if step is None:
+            step = experiment.videos_counter[name]
+            experiment.videos_counter[name] += 1
+        frames = video.flatten(0, 1).permute(0, 2, 3, 1).expand(-1, -1, -1, 3).to(torch.uint8).numpy()
+        images = [Image.fromarray(frame) for frame in frames]
+        buffer = io.BytesIO()
+        images[0].save(buffer, format="GIF", save_all=True, append_images=images[1:], loop=0,
+                       duration=round(1000 / self.video_fps))
+        write_bytes_atomic(Path(experiment.log_dir) / "videos" / f"{name}_{step}.gif", buffer.getvalue())
+
+
 def make_logger(backend: str, run_dir: Path, video_format: str) -> Logger:
     """The run's logger in ``run_dir/logs``: CSV (``scalars/<metric>.csv``, the default) or TensorBoard."""
     if backend == "tensorboard":
         return TensorboardLogger(exp_name="logs", log_dir=str(run_dir))
-    return CSVLogger(exp_name="logs", log_dir=str(run_dir), video_format=video_format)
+    return CSVLoggerWithGif(exp_name="logs", log_dir=str(run_dir), video_format=video_format)
