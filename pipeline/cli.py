@@ -28,9 +28,9 @@ from collections.abc import Callable, Sequence
 
 from hydra import compose, initialize_config_module
 from hydra.core.override_parser.overrides_parser import OverridesParser
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from pipeline.config import SCHEMAS, register_schemas, to_config
+from pipeline.config import register_schemas, to_config
 
 __all__ = ["main", "COMMANDS"]
 
