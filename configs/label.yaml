@@ -10,6 +10,7 @@ dataset_root: data/preference_sets/seed0   # the preference set whose episodes t
 split: valid              # the set's split of those episodes: train, valid (adapt's queries) or valid_prior
 answers: null             # the answers file (JSON lines, appended); null: answers.jsonl next to the queries file
 session: null             # the answers' session name; null: the queries file's name without .safetensors
+side_seed: 0              # segment 0 shown left or right by a coin from (side_seed, session), against side bias; null: always left
 host: 127.0.0.1           # address to serve on (127.0.0.1: this machine only)
 port: 8765                # port to serve on (0: any free port)
 width: 240                # clip frame width in pixels

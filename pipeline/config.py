@@ -572,7 +572,7 @@ class TrainSACConfig:
                 raise ValueError(f"feedback.teacher must name a simulated teacher ({', '.join(TEACHER_PRESETS)}) "
                                  f"or be human (a person in the browser), got {fb.teacher!r}")
             if fb.teacher == "human":
-                from pipeline.labelling.clips import RenderSettings
+                from pipeline.labelling.clips import RenderSettings, check_camera
                 from pipeline.labelling.session import ON_TIMEOUT
 
                 human = fb.human
@@ -587,6 +587,7 @@ class TrainSACConfig:
                                      f"teacher ({', '.join(TEACHER_PRESETS)}), got {human.fallback_teacher!r}")
                 try:
                     RenderSettings(human.width, human.height, human.camera, human.frame_stride)
+                    check_camera(self.env.task, human.camera)
                 except ValueError as error:
                     raise ValueError(f"feedback.human.{error}") from None
                 _at_least("feedback.human.render_ahead", human.render_ahead, 1)
@@ -891,6 +892,7 @@ class LabelConfig:
     split: str = MISSING
     answers: Optional[str] = None
     session: Optional[str] = None
+    side_seed: Optional[int] = MISSING
     host: str = MISSING
     port: int = MISSING
     width: int = MISSING
@@ -904,7 +906,7 @@ class LabelConfig:
 
     def __post_init__(self):
         from pipeline.data.preference_sets import SPLITS, DatasetError, read_recipe
-        from pipeline.labelling.clips import RenderSettings
+        from pipeline.labelling.clips import RenderSettings, check_camera
         from pipeline.preferences import QueryTable
 
         if self.queries is None:
@@ -921,6 +923,7 @@ class LabelConfig:
         table = QueryTable.load(self.queries)
         if len(table.tasks) != 1:
             raise ValueError(f"{self.queries} holds queries of {', '.join(table.tasks)}; label one task's table at a time")
+        check_camera(table.tasks[0], self.camera)
         tasks = read_recipe(self.dataset_root).tasks(self.split)
         if table.tasks[0] not in tasks:
             raise DatasetError(f"preference set {self.dataset_root} has no {self.split} task {table.tasks[0]!r} "

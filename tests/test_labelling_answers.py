@@ -6,7 +6,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from pipeline.labelling.answers import AnswerLog, apply_answers, new_answer, read_answers
+from pipeline.labelling.answers import AnswerLog, apply_answers, new_answer, read_answers, show_sides
 from pipeline.preferences import QueryTable
 
 TASK = "drawer-open-v3"
@@ -69,3 +69,21 @@ def test_answers_label_the_table_by_id_and_pair(table, tmp_path):
     with pytest.raises(ValueError, match=r"the answer to query 10 is about drawer-open-v3 episodes \[0, 1\] from \[0, 4\], the table's "
                                          r"query 10 about drawer-open-v3 episodes \[2, 3\] from \[4, 0\]: the answers are to another query table"):
         apply_answers(other, answers)
+
+
+def test_answers_to_pairs_shown_the_other_way_round_read_back_as_one_minus(table):
+    shown, swapped = show_sides(table, "batch", side_seed=3)
+    again, same = show_sides(table, "batch", side_seed=3)
+    assert swapped.tolist() == same.tolist() and torch.equal(shown.rows["episode_index"], again.rows["episode_index"])
+    assert 0 < swapped.sum() < len(table)  # this seed shows some pairs each way
+    for row in range(len(table)):
+        expected = table.rows["episode_index"][row].flip(0) if swapped[row] else table.rows["episode_index"][row]
+        assert shown.rows["episode_index"][row].tolist() == expected.tolist()
+    answers = [new_answer("batch", shown, row, label) for row, label in enumerate(["left", "right", "equal", "skip"])]
+    labelled, keep = apply_answers(table, answers)
+    shown_values = [1.0, 0.0, 0.5]
+    expected = [1.0 - v if s else v for v, s in zip(shown_values, swapped.tolist())]
+    assert labelled.rows["label"][:3].tolist() == expected and math.isnan(labelled.rows["label"][3])
+    assert keep.tolist() == [True, True, True, False]
+    unshown, none_swapped = show_sides(table, "batch", side_seed=None)
+    assert unshown is table and not none_swapped.any()

@@ -14,7 +14,7 @@ from torchrl.data import LazyMemmapStorage
 
 from pipeline.cli import main
 from pipeline.envs import MUJOCO_STATE_KEY, RecordMujocoState, make_batched_env, make_gym_env, set_mujoco_state
-from pipeline.labelling import AnswerLog, HumanLabeler, LabelServer, RenderSettings, read_answers
+from pipeline.labelling import AnswerLog, HumanLabeler, LabelServer, RenderSettings, read_answers, show_sides
 from pipeline.labelling.clips import offscreen_env, render_frame
 from pipeline.labelling.live import LiveSegments, StateRenderer
 from pipeline.preferences import QueryTable, make_teacher
@@ -105,14 +105,14 @@ def test_sides_are_drawn_per_session_and_answers_map_back_to_segment_0(tmp_path)
         stop.set()
         thread.join()
         server.stop()
-    swapped = labeler.swapped("s0", 12)
-    assert 0 < swapped.sum() < 12 and swapped.tolist() == HumanLabeler(server, FixedRenderer(), 1, side_seed=0).swapped("s0", 12).tolist()
-    assert swapped.tolist() != labeler.swapped("s1", 12).tolist()
+    _, swapped = show_sides(table, "s0", side_seed=0)
+    assert 0 < swapped.sum() < 12 and swapped.tolist() == show_sides(table, "s0", side_seed=0)[1].tolist()
+    assert swapped.tolist() != show_sides(table, "s1", side_seed=0)[1].tolist()
     assert labels.tolist() == [1.0] * 12 and keep.all()  # segment 0 (episode < 100) preferred, left or right
     answers = {a.query_id: a for a in read_answers(tmp_path / "answers.jsonl")}
     assert [answers[q].label for q in range(12)] == ["right" if s else "left" for s in swapped.tolist()]
     assert [answers[q].episode_index[0] >= 100 for q in range(12)] == swapped.tolist()  # logged as shown
-    assert not HumanLabeler(server, FixedRenderer(), 1).swapped("s0", 12).any()  # no side_seed: segment 0 on the left
+    assert not show_sides(table, "s0", side_seed=None)[1].any()  # no side_seed: segment 0 on the left
 
 
 @pytest.fixture(scope="module")
@@ -201,6 +201,7 @@ def test_nobody_answers_then_the_timeout_policy_labels_the_session(live_buffer, 
         (["feedback.human.on_timeout=teacher", "feedback.human.fallback_teacher=null"],
          "feedback.human.on_timeout=teacher needs feedback.human.fallback_teacher, a simulated teacher"),
         (["feedback.human.width=8"], "feedback.human.width must be in [16, 2048], got 8"),
+        (["feedback.human.camera=sky"], "feedback.human.camera 'sky' is not a camera of drawer-open-v3; its cameras: topview"),
     ],
 )
 def test_bad_human_feedback_settings_are_one_line_before_training(overrides, message, tmp_path, capsys):

@@ -13,7 +13,7 @@ from PIL import Image
 
 from pipeline.cli import main
 from pipeline.config import LabelConfig
-from pipeline.labelling import AnswerLog, HumanLabeler, LabelServer, RenderSettings, ReplayRenderer, Session, read_answers
+from pipeline.labelling import AnswerLog, HumanLabeler, LabelServer, RenderSettings, ReplayRenderer, Session, read_answers, show_sides
 from pipeline.labelling.serve import serve_table
 from pipeline.preferences import QueryTable, make_teacher
 from tests.labelling_data import K, RENDER, TASK, adapt_overrides, build_set, query_table, request
@@ -154,7 +154,7 @@ def test_replayed_clips_match_the_stored_episode_or_refuse(dataset_root, tmp_pat
 
 def _label_config(dataset_root, queries, **overrides):
     values = dict(queries=str(queries), dataset_root=str(dataset_root), split="valid", answers=None, session=None,
-                  host="127.0.0.1", port=0, camera="corner", fps=10.0, render_ahead=2, tolerance=1e-4, exit_when_done=True,
+                  side_seed=0, host="127.0.0.1", port=0, camera="corner", fps=10.0, render_ahead=2, tolerance=1e-4, exit_when_done=True,
                   **RENDER)
     return LabelConfig(**{**values, **overrides})
 
@@ -179,7 +179,11 @@ def test_a_person_labels_adapts_queries_then_adapt_uses_them(dataset_root, tmp_p
     assert result["num_adapt_pairs"] == 3 and result["labels"] == str(answers)
     person = QueryTable.load(tmp_path / "person" / "queries_adapt.safetensors")
     assert person.rows["query_id"].tolist() == [chosen[0], chosen[1], chosen[3]]
-    assert person.rows["label"].tolist() == [1.0, 0.0, 0.5] and person.teachers[-1] == "person"
+    _, swapped = show_sides(QueryTable.load(queries), "queries_adapt", side_seed=0)  # as the page showed them
+    assert swapped.tolist() != [False] * 4  # seed 0 shows some segment 0 on the right
+    shown_as = [1.0, 0.0, None, 0.5]  # left, right, skip, equal of the pairs as shown
+    expected = [1.0 - value if swap else value for value, swap in zip(shown_as, swapped.tolist()) if value is not None]
+    assert person.rows["label"].tolist() == expected and person.teachers[-1] == "person"
     with pytest.raises(SystemExit, match="2"):  # answers to the queries another seed chose
         main(["adapt", *common, "out=other", "seed=1", f"labels={answers}"])
     assert re.search(r"answers none of the 4 chosen queries|the answers are to another query table", capsys.readouterr().err)
@@ -190,6 +194,7 @@ def test_a_person_labels_adapts_queries_then_adapt_uses_them(dataset_root, tmp_p
     ("split=test", "split must be one of train, valid, valid_prior, got 'test'"),
     ("frame_stride=0", "frame_stride must be in [1, 500], got 0"),
     ("queries=null", "queries must name a query table to label"),
+    ("camera=sky", "camera 'sky' is not a camera of drawer-open-v3; its cameras: topview, corner, corner2, corner3"),
 ])
 def test_label_command_line_errors(override, message, dataset_root, tmp_path, capsys):
     table = query_table(dataset_root)

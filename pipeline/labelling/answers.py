@@ -6,19 +6,23 @@ Adaptation and the online loop read this file directly. A line is::
      "episode_index": [3, 11], "start": [25, 0], "time": 1765749600.0}
 
 ``value`` is the :class:`~pipeline.preferences.QueryTable` label (left = segment 0 preferred = 1,
-right = 0, equal = 0.5, skip = null). The pair is stored with the id, so answers are never
-applied to another table's query of the same id. The server answers a submission only
+right = 0, equal = 0.5, skip = null) of the pair as it was shown. The pair is stored with the
+id, so answers are never applied to another table's query of the same id, and an answer to a
+pair shown the other way round (:func:`show_sides` puts segment 0 on the right for about half
+the queries, against a person's side bias) is read back as ``1 - value``. The server answers a submission only
 after its line is on disk; a crash while writing can leave only an unacknowledged partial
 last line, which :class:`AnswerLog` cuts off when it reopens the file and
 :func:`read_answers` ignores.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import threading
 import time
+import zlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -26,7 +30,7 @@ import torch
 
 from pipeline.preferences import QueryTable
 
-__all__ = ["LABELS", "Answer", "AnswerLog", "read_answers", "latest_answers", "new_answer", "apply_answers"]
+__all__ = ["LABELS", "Answer", "AnswerLog", "read_answers", "latest_answers", "new_answer", "show_sides", "apply_answers"]
 
 #: label on the page -> QueryTable label (None: skipped, no label).
 LABELS: dict[str, float | None] = {"left": 1.0, "right": 0.0, "equal": 0.5, "skip": None}
@@ -124,11 +128,28 @@ def new_answer(session: str, table: QueryTable, row: int, label: str) -> Answer:
                   tuple(query["episode_index"].tolist()), tuple(query["start"].tolist()), time.time())
 
 
+def show_sides(table: QueryTable, session: str, side_seed: int | None) -> tuple[QueryTable, torch.Tensor]:
+    """``table`` as a person sees it, and bool ``swapped`` ``[Q]``: the queries shown with segment 0 on the right.
+
+    Each query's sides are a coin drawn from ``(side_seed, session)``, so the same session shows
+    the same sides after a restart; ``side_seed=None`` shows every segment 0 on the left.
+    """
+    if side_seed is None:
+        return table, torch.zeros(len(table), dtype=torch.bool)
+    generator = torch.Generator().manual_seed(side_seed * 2**32 + zlib.crc32(session.encode()))
+    swapped = torch.rand(len(table), generator=generator) < 0.5
+    shown = table.rows.clone()
+    for key in ("episode_index", "start"):
+        shown[key] = torch.where(swapped[:, None], shown[key].flip(-1), shown[key])
+    return dataclasses.replace(table, rows=shown), swapped
+
+
 def apply_answers(table: QueryTable, answers: list[Answer], teacher: str = "person") -> tuple[QueryTable, torch.Tensor]:
     """``table`` labelled by the answers matched by query id, and bool ``keep`` ``[Q]`` (answered, not skipped).
 
-    Unanswered and skipped queries keep a nan label. Raises a one-line ``ValueError`` when an
-    answer names the id of a query with another pair or task (answers to another table).
+    An answer about the query's pair shown the other way round gives ``1 - value``. Unanswered
+    and skipped queries keep a nan label. Raises a one-line ``ValueError`` when an answer names
+    the id of a query with another pair or task (answers to another table).
     """
     by_id = {}
     for answer in answers:
@@ -138,10 +159,14 @@ def apply_answers(table: QueryTable, answers: list[Answer], teacher: str = "pers
         answer = by_id.get(int(query["query_id"]))
         if answer is None:
             continue
-        pair = (table.tasks[int(query["task_id"])], tuple(query["episode_index"].tolist()), tuple(query["start"].tolist()))
-        if (answer.task, answer.episode_index, answer.start) != pair:
+        task, episodes, starts = table.tasks[int(query["task_id"])], tuple(query["episode_index"].tolist()), tuple(query["start"].tolist())
+        if (answer.task, answer.episode_index, answer.start) == (task, episodes, starts):
+            value = answer.value
+        elif (answer.task, answer.episode_index, answer.start) == (task, episodes[::-1], starts[::-1]):
+            value = None if answer.value is None else 1.0 - answer.value  # shown with segment 0 on the right
+        else:
             raise ValueError(f"the answer to query {answer.query_id} is about {answer.task} episodes {list(answer.episode_index)} "
-                             f"from {list(answer.start)}, the table's query {answer.query_id} about {pair[0]} episodes "
-                             f"{list(pair[1])} from {list(pair[2])}: the answers are to another query table")
-        labels[row] = math.nan if answer.value is None else answer.value
+                             f"from {list(answer.start)}, the table's query {answer.query_id} about {task} episodes "
+                             f"{list(episodes)} from {list(starts)}: the answers are to another query table")
+        labels[row] = math.nan if value is None else value
     return table.with_labels(labels, teacher), ~torch.isnan(labels)

@@ -23,19 +23,21 @@ thread at a time (the labelling server's render worker).
 """
 from __future__ import annotations
 
+import functools
 import io
 import os
 from dataclasses import dataclass
 
+import metaworld
 import numpy as np
 from PIL import Image
 
 from pipeline.data.collect import shard_seed
 from pipeline.data.episodes import read_metadata
 from pipeline.data.preference_sets import goal_shard_path, load_task_episodes
-from pipeline.envs import make_gym_env
+from pipeline.envs import check_task, make_gym_env
 
-__all__ = ["RenderSettings", "ReplayRenderer", "encode_strip", "offscreen_env", "render_frame"]
+__all__ = ["RenderSettings", "ReplayRenderer", "check_camera", "encode_strip", "offscreen_env", "render_frame"]
 
 
 @dataclass(frozen=True)
@@ -59,15 +61,30 @@ class RenderSettings:
         return len(range(0, segment_length, self.frame_stride))
 
 
+@functools.lru_cache(maxsize=64)
+def _camera_names(task: str) -> tuple[str, ...]:
+    env = metaworld.ALL_V3_ENVIRONMENTS[check_task(task)]()
+    names = tuple(env.model.camera(i).name for i in range(env.model.ncam))
+    env.close()
+    return names
+
+
+def check_camera(task: str, camera: str) -> str:
+    """Return ``camera`` if ``task``'s MuJoCo model has it, else raise a one-line ``ValueError`` naming the task's cameras."""
+    names = _camera_names(task)
+    if camera not in names:
+        raise ValueError(f"camera {camera!r} is not a camera of {task}; its cameras: {', '.join(names)}")
+    return camera
+
+
 def offscreen_env(task: str, settings: RenderSettings, seed: int = 0, goal: int | None = None,
                   max_episode_steps: int = 500):
     """:func:`~pipeline.envs.make_gym_env` rendering ``settings``' camera off-screen at ``settings``' size."""
     from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
 
+    check_camera(task, settings.camera)
     env = make_gym_env(task, seed, goal, max_episode_steps, render_mode="rgb_array")
     base = env.unwrapped
-    if settings.camera not in [base.model.camera(i).name for i in range(base.model.ncam)]:
-        raise ValueError(f"camera {settings.camera!r} is not a camera of {task}")
     base.mujoco_renderer = MujocoRenderer(base.model, base.data, None, settings.width, settings.height,
                                           camera_name=settings.camera)
     return env

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.config import LabelConfig
-from pipeline.labelling.answers import AnswerLog
+from pipeline.labelling.answers import AnswerLog, show_sides
 from pipeline.labelling.clips import RenderSettings, ReplayRenderer
 from pipeline.labelling.server import LabelServer, Session
 from pipeline.preferences import QueryTable
@@ -32,6 +32,9 @@ def answers_path(cfg: LabelConfig) -> Path:
 def serve_table(cfg: LabelConfig, on_ready: Callable[[str], None] | None = None) -> LabelSummary:
     """Serve ``cfg.queries`` on ``cfg.host:cfg.port``, resuming at its first unanswered query.
 
+    Each query's segment 0 is shown left or right by a coin from ``(cfg.side_seed, session)``
+    (:func:`~pipeline.labelling.answers.show_sides`); the answers log the pairs as shown, and
+    :func:`~pipeline.labelling.answers.apply_answers` reads them back onto the table's sides.
     Returns when every query is answered (``exit_when_done``) or on Ctrl-C / SIGTERM;
     ``on_ready`` is called with the page's URL once the server listens.
     """
@@ -40,7 +43,8 @@ def serve_table(cfg: LabelConfig, on_ready: Callable[[str], None] | None = None)
     settings = RenderSettings(cfg.width, cfg.height, cfg.camera, cfg.frame_stride)
     log = AnswerLog(answers_path(cfg))
     server = LabelServer(log, cfg.host, cfg.port, cfg.fps, cfg.render_ahead)
-    server.publish(Session(name, table, ReplayRenderer(cfg.dataset_root, cfg.split, table.tasks[0], settings, cfg.tolerance)))
+    shown, _ = show_sides(table, name, cfg.side_seed)
+    server.publish(Session(name, shown, ReplayRenderer(cfg.dataset_root, cfg.split, table.tasks[0], settings, cfg.tolerance)))
     stop = threading.Event()
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -11,20 +11,18 @@ reuses what was already answered, and must then ask about the same pairs (else a
 ``ValueError``).
 
 Side bias: with ``side_seed``, each query shows its segment 0 on the left or the right by a
-coin drawn from ``(side_seed, session name)`` (the same session gets the same sides after a
-restart); the published table and the answer log hold the pair as shown, and the labels
-returned are mapped back to the caller's order.
+coin drawn from ``(side_seed, session name)`` (:func:`~pipeline.labelling.answers.show_sides`;
+the same session gets the same sides after a restart); the published table and the answer
+log hold the pair as shown, and the labels returned are in the caller's order.
 """
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import time
-import zlib
 
 import torch
 
-from pipeline.labelling.answers import apply_answers
+from pipeline.labelling.answers import apply_answers, show_sides
 from pipeline.labelling.server import LabelServer, SegmentRenderer, Session
 from pipeline.preferences import QueryTable, Teacher
 
@@ -83,29 +81,17 @@ class HumanLabeler:
         if rewards_pair.shape[0] != len(queries):
             raise ValueError(f"rewards_pair holds {rewards_pair.shape[0]} pairs, queries {len(queries)}")
         name = session or f"{self.name}-{self._started}-{next(self._count):04d}"
-        swapped = self.swapped(name, len(queries))
-        shown = queries.rows.clone()
-        for key in ("episode_index", "start"):
-            shown[key] = torch.where(swapped[:, None], shown[key].flip(-1), shown[key])
-        queries = dataclasses.replace(queries, rows=shown)
-        self.server.publish(Session(name, queries, self.renderer))
+        shown, _ = show_sides(queries, name, self.side_seed)
+        self.server.publish(Session(name, shown, self.renderer))
         try:
             self.server.wait(name, self.timeout_s)
         finally:
             self.server.withdraw(name)
-        answered, keep = apply_answers(queries, list(self.server.log.answers(name).values()))
+        answered, keep = apply_answers(queries, list(self.server.log.answers(name).values()))  # back to the caller's sides
         labels = torch.nan_to_num(answered.rows["label"], nan=0.5)
-        labels = torch.where(swapped, 1.0 - labels, labels)  # "left" of a swapped query preferred segment 1
         unanswered = ~torch.tensor([int(q) in self.server.log.answers(name) for q in queries.rows["query_id"]])
         if self.on_timeout == "teacher" and unanswered.any():
             fallback, fallback_keep = self.teacher.label(rewards_pair, generator, return_scale)
             labels = torch.where(unanswered, fallback, labels)
             keep = torch.where(unanswered, fallback_keep, keep)
         return labels, keep
-
-    def swapped(self, session: str, num_queries: int) -> torch.Tensor:
-        """bool ``[num_queries]``: the queries of ``session`` shown with segment 0 on the right."""
-        if self.side_seed is None:
-            return torch.zeros(num_queries, dtype=torch.bool)
-        generator = torch.Generator().manual_seed(self.side_seed * 2**32 + zlib.crc32(session.encode()))
-        return torch.rand(num_queries, generator=generator) < 0.5
