@@ -62,6 +62,10 @@ def test_run_writes_checkpoint_queries_and_logs(dataset_root, tmp_path):
                                        for name in ("loss_preference", "preference_nll", "accuracy")), "time/step_s"]
     valid = _rows(out / "valid.csv")
     assert [row["step"] for row in valid] == ["3", "6"]
+    task, = VALID_TASKS
+    assert [column for column in valid[0] if column.count("/") == 3] == [f"val/{task}/pre_adaptation/accuracy", f"val/{task}/post_adaptation/accuracy"]
+    for phase in ("pre_adaptation", "post_adaptation"):  # one task: its accuracy is the mean over tasks
+        assert [row[f"val/{task}/{phase}/accuracy"] for row in valid] == [row[f"val/{phase}/accuracy"] for row in valid]
     assert all(0.0 <= float(row[column]) <= 1.0 for row in rows + valid for column in row if column.endswith("accuracy"))
     # 2 members: the summed loss is twice the per-member nll
     assert float(rows[-1]["train/post_adaptation/loss_preference"]) == pytest.approx(

@@ -21,13 +21,15 @@ step) is one outer step. Files in ``out``::
     reward_ensemble.safetensors         the meta-init (RewardEnsemble.save), for the adaptation stage
     inner_lrs.safetensors               the learned inner step sizes (learn_inner_lr only)
     log.csv                             per outer step: train/pre_adaptation/* and train/post_adaptation/*
-    valid.csv                           per validation: val/pre_adaptation/* and val/post_adaptation/*
+    valid.csv                           per validation: val/pre_adaptation/* and val/post_adaptation/* (means over
+                                        the valid tasks), then val/<task>/{pre,post}_adaptation/accuracy per task
 
 ``log.csv`` holds the report's Figure 2: the query pairs' loss and accuracy at the meta-init
 (pre) and after the inner steps (post), means over the step's tasks. Validation adapts a
 copy of the meta-init with :func:`~pipeline.meta.adapt` (``valid_adapt_steps`` SGD steps at
 ``inner_lr``, or at the learned step sizes) on each valid task's K pairs and scores it on
-that task's held-out pairs; the columns are means over the valid tasks. For Reptile with an
+that task's held-out pairs; the first columns are means over the valid tasks, the last each
+task's accuracy before and after adapting (the report's Table 2 is per task). For Reptile with an
 Adam inner loop the adaptation is still SGD, the report's adaptation rule.
 
 A meta-batch has batch size ``[]``, so the Trainer counts one frame per outer step: its
@@ -73,6 +75,11 @@ _METRICS = ("loss_preference", "preference_nll", "accuracy")
 _PHASES = ("pre_adaptation", "post_adaptation")
 _LOG_COLUMNS = ("step", *(f"train/{phase}/{name}" for phase in _PHASES for name in _METRICS), "time/step_s")
 _VALID_COLUMNS = ("step", *(f"val/{phase}/{name}" for phase in _PHASES for name in _METRICS))
+
+
+def _valid_columns(valid_tasks) -> tuple[str, ...]:
+    """valid.csv's columns: the means over the valid tasks, then each task's accuracy before and after adapting."""
+    return _VALID_COLUMNS + tuple(f"val/{task}/{phase}/accuracy" for task in valid_tasks for phase in _PHASES)
 _RESUMABLE = ("outer_steps", "checkpoint_every", "progress", "num_threads", "out")  # may differ between a run and its resumption
 _DATA_STREAM, _SAMPLER_STREAM = 0, 1
 
@@ -204,15 +211,16 @@ class MetaBatchCollector:
 
 
 def _validate(learner: MetaLearner, valid_pairs: dict[str, list[TensorDictBase]], steps: int, lr) -> dict[str, float]:
-    """Means over valid tasks of held-out metrics at the meta-init and after :func:`adapt` on the task's K pairs."""
-    sums = {f"val/{phase}/{name}": 0.0 for phase in _PHASES for name in _METRICS}
-    for adapt_pairs, heldout_pairs in valid_pairs.values():
+    """Held-out metrics at the meta-init and after :func:`adapt` on each valid task's K pairs: means, and accuracy per task."""
+    row = {f"val/{phase}/{name}": 0.0 for phase in _PHASES for name in _METRICS}
+    for task, (adapt_pairs, heldout_pairs) in valid_pairs.items():
         adapted = adapt(learner.reward_model, adapt_pairs, steps, lr)
         for phase, model in zip(_PHASES, (learner.reward_model, adapted)):
             means = evaluate_reward_model(model, heldout_pairs, batch_size=1024)
             for name in _METRICS:
-                sums[f"val/{phase}/{name}"] += means[name].item() / len(valid_pairs)
-    return sums
+                row[f"val/{phase}/{name}"] += means[name].item() / len(valid_pairs)
+            row[f"val/{task}/{phase}/accuracy"] = means["accuracy"].item()
+    return row
 
 
 def _table(logger: CSVLogger, columns: tuple[str, ...]) -> list[dict]:
@@ -230,14 +238,14 @@ def _write_csv(path: Path, columns: tuple[str, ...], rows: list[dict]) -> None:
     write_bytes_atomic(path, text.getvalue().encode())
 
 
-def _write_outputs(out: Path, learner: MetaLearner, logger: CSVLogger) -> None:
+def _write_outputs(out: Path, learner: MetaLearner, logger: CSVLogger, valid_columns: tuple[str, ...]) -> None:
     """The meta-init (and learned step sizes) and the wide log.csv / valid.csv tables."""
     learner.reward_model.save(out / MODEL)
     if len(learner.inner_lrs):
         names = [name for name, _ in learner.reward_model.named_parameters()]
         save_safetensors(out / INNER_LRS, dict(zip(names, learner.inner_lrs)), {"schema": INNER_LRS_SCHEMA})
     _write_csv(out / LOG, _LOG_COLUMNS, _table(logger, _LOG_COLUMNS))
-    _write_csv(out / VALID_LOG, _VALID_COLUMNS, _table(logger, _VALID_COLUMNS))
+    _write_csv(out / VALID_LOG, valid_columns, _table(logger, valid_columns))
 
 
 def make_pretrain_trainer(cfg: PretrainConfig, learner: MetaLearner, collector: MetaBatchCollector,
@@ -297,7 +305,7 @@ def make_pretrain_trainer(cfg: PretrainConfig, learner: MetaLearner, collector: 
     def write_outputs(batch) -> None:
         on_bar.clear()
         if trainer.collected_frames % cfg.checkpoint_every == 0 or trainer.collected_frames == cfg.outer_steps:
-            _write_outputs(out, learner, trainer.logger)
+            _write_outputs(out, learner, trainer.logger, _valid_columns(valid_pairs))
 
     trainer.register_op("pre_optim_steps", start_clock)
     trainer.register_op("post_optim_complete_log", log_step)
@@ -350,5 +358,6 @@ def pretrain_reward_model(cfg: PretrainConfig) -> PretrainRun:
         with trainer.stop_on_signal():
             trainer.train()
     # A kill between the checkpoint and the files, or a stop by signal, leaves them behind: catch up.
-    _write_outputs(out, learner, trainer.logger)
-    return PretrainRun(learner, train_queries, _table(trainer.logger, _LOG_COLUMNS), _table(trainer.logger, _VALID_COLUMNS))
+    valid_columns = _valid_columns(valid_pairs)
+    _write_outputs(out, learner, trainer.logger, valid_columns)
+    return PretrainRun(learner, train_queries, _table(trainer.logger, _LOG_COLUMNS), _table(trainer.logger, valid_columns))
