@@ -352,11 +352,12 @@ class BatchedMetaWorldEnv(EnvBase):
         self.done_spec = Composite({key: Categorical(2, (n, 1), dtype=torch.bool) for key in ("done", "terminated", "truncated")},
                                    shape=(n,))
 
-    def _write(self, row: int, obs: np.ndarray, info: dict) -> None:
+    def _write(self, rows: list[int] | slice, outputs: list[tuple[np.ndarray, dict]]) -> None:
+        """The rows' observations and info values into the arrays, one numpy call per key (not per row)."""
         arrays = self._arrays
-        arrays["observation"][row] = obs
+        arrays["observation"][rows] = np.stack([obs for obs, _ in outputs])
         for key in self._info:
-            arrays[key][row] = info.get(key, 0)
+            arrays[key][rows] = np.array([info.get(key, 0) for _, info in outputs]).reshape(len(outputs), -1)
 
     def _output(self, keys: Sequence[str]) -> TensorDict:
         out = TensorDict({key: torch.from_numpy(self._arrays[key].copy()) for key in keys}, batch_size=self.batch_size)
@@ -366,11 +367,10 @@ class BatchedMetaWorldEnv(EnvBase):
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDict:
-        actions, arrays = tensordict.get("action").numpy(), self._arrays
-        for row, env in enumerate(self.gym_envs):
-            obs, reward, _, truncated, info = env.step(actions[row])
-            self._write(row, obs, info)
-            arrays["reward"][row], arrays["truncated"][row] = reward, truncated
+        steps = [env.step(action) for env, action in zip(self.gym_envs, tensordict.get("action").numpy())]
+        self._write(slice(None), [(obs, info) for obs, _, _, _, info in steps])
+        self._arrays["reward"][:, 0] = [reward for _, reward, _, _, _ in steps]
+        self._arrays["truncated"][:, 0] = [truncated for _, _, _, truncated, _ in steps]
         return self._output(("observation", "reward", "truncated", *self._info))
 
     def _reset(self, tensordict: TensorDictBase | None = None, seed: int | Sequence[int | None] | None = None,
@@ -380,11 +380,9 @@ class BatchedMetaWorldEnv(EnvBase):
         if len(seeds) != n:
             raise ValueError(f"a reset of {n} envs takes {n} seeds, got {len(seeds)}")
         mask = None if tensordict is None else tensordict.get("_reset", None)
-        rows = range(n) if mask is None else mask.reshape(n).nonzero().flatten().tolist()
+        rows = list(range(n)) if mask is None else mask.reshape(n).nonzero().flatten().tolist()
         self._arrays["truncated"][rows] = False
-        for row in rows:
-            obs, info = self.gym_envs[row].reset(seed=seeds[row])
-            self._write(row, obs, info)
+        self._write(rows, [self.gym_envs[row].reset(seed=seeds[row]) for row in rows])
         return self._output(("observation", "truncated", *self._info))
 
     def _set_seed(self, seed: int | None) -> None:

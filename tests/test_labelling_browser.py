@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from pipeline.cli import main
-from pipeline.labelling import read_answers
+from pipeline.labelling import read_answers, show_sides
 from pipeline.preferences import QueryTable
 from tests.labelling_data import RENDER, TASK, adapt_overrides, build_set
 
@@ -64,4 +64,7 @@ def test_a_person_labels_in_the_browser_and_adapts_from_the_answers(tmp_path, mo
     assert main(["adapt", *common, "out=person", f"labels={tmp_path / 'oracle' / 'answers.jsonl'}"]) == 0
     result = json.loads((tmp_path / "person" / "result.json").read_text())
     assert result["num_adapt_pairs"] == 3
-    assert QueryTable.load(tmp_path / "person" / "queries_adapt.safetensors").rows["label"].tolist() == [1.0, 0.0, 0.5]
+    _, swapped = show_sides(QueryTable.load(queries), "queries_adapt", side_seed=0)  # the config's default sides
+    shown_as = [1.0, 0.0, None, 0.5]  # left, right, skip, equal of the pairs as the page showed them
+    expected = [1.0 - value if swap else value for value, swap in zip(shown_as, swapped.tolist()) if value is not None]
+    assert QueryTable.load(tmp_path / "person" / "queries_adapt.safetensors").rows["label"].tolist() == expected
