@@ -7,8 +7,9 @@ number of envs, in one process with the same ``torch.set_num_threads``. The plai
 is CleanRL's, written here: a gymnasium ``SyncVectorEnv`` of the same Meta-World envs
 in CleanRL's wrappers, a tensor rollout buffer, GAE that bootstraps on truncation,
 minibatch updates. Each measures the wall time of ``--batches`` batches (collection +
-GAE + updates) after ``--warmup`` batches; the two alternate over ``--repeats`` rounds
-and each keeps its best, so a burst of load elsewhere does not pick the winner.
+GAE + updates) after ``--warmup`` batches, and how it splits into collection (with GAE)
+and the minibatch updates; the two alternate over ``--repeats`` rounds and each keeps its
+best, so a burst of load elsewhere does not pick the winner.
 
     python benchmarks/ppo_speed.py --task window-open-v3 --num-envs 4
 
@@ -21,6 +22,7 @@ import argparse
 import json
 import tempfile
 import time
+from typing import NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -43,13 +45,32 @@ def ppo_config(task: str, num_envs: int, frames: int, run_dir: str):
     return cfg
 
 
-def rewardpipe_ppo(cfg, warmup: int, batches: int, clock=time.perf_counter) -> float:
+class Timing(NamedTuple):
+    """Frames/s over the measured batches, and the mean seconds per batch of each phase."""
+
+    fps: float
+    collect_s: float  # collection, then GAE (and for rewardpipe the buffer's extend)
+    update_s: float  # the epochs of minibatch updates
+
+
+def timing(collected: list[float], updated: list[float], warmup: int, batches: int, frames_per_batch: int) -> Timing:
+    """From each batch's clock stamps, after collection + GAE and after its updates."""
+    measured = range(warmup, warmup + batches)
+    return Timing(
+        batches * frames_per_batch / (updated[warmup + batches - 1] - updated[warmup - 1]),
+        sum(collected[i] - updated[i - 1] for i in measured) / batches,
+        sum(updated[i] - collected[i] for i in measured) / batches,
+    )
+
+
+def rewardpipe_ppo(cfg, warmup: int, batches: int, clock=time.perf_counter) -> Timing:
     """rewardpipe's PPO: TorchRL Collector, ClipPPOLoss, GAE and hooks on TorchRL's Trainer."""
     trainer = make_ppo_trainer(cfg)
-    stamps = []  # after each batch's updates, before the Trainer's final checkpoint
-    trainer.register_op("post_steps", lambda: stamps.append(clock()))
+    collected, updated = [], []  # the last batch_process op (after GAE and the buffer), and after the updates
+    trainer.register_op("batch_process", lambda batch: collected.append(clock()))
+    trainer.register_op("post_steps", lambda: updated.append(clock()))
     trainer.train()
-    return batches * cfg.collector.frames_per_batch / (stamps[warmup + batches - 1] - stamps[warmup - 1])
+    return timing(collected, updated, warmup, batches, cfg.collector.frames_per_batch)
 
 
 # ---------------------------------------------------------------- the plain loop (CleanRL)
@@ -96,7 +117,7 @@ def make_thunk(task: str, seed: int, gamma: float, clip: float):
     return thunk
 
 
-def plain_ppo(cfg, warmup: int, batches: int, clock=time.perf_counter) -> float:
+def plain_ppo(cfg, warmup: int, batches: int, clock=time.perf_counter) -> Timing:
     """CleanRL's ppo_continuous_action loop over the same envs; returns frames/s."""
     torch.manual_seed(cfg.seed)
     num_envs, frames_per_batch = cfg.env.num_envs, cfg.collector.frames_per_batch
@@ -115,7 +136,7 @@ def plain_ppo(cfg, warmup: int, batches: int, clock=time.perf_counter) -> float:
     actions = torch.zeros((num_steps, num_envs, act_dim))
     logprobs, rewards, values = (torch.zeros((num_steps, num_envs)) for _ in range(3))
     next_obs = torch.tensor(envs.reset(seed=cfg.seed)[0], dtype=torch.float32)
-    stamps, diagnostics = [], []
+    collected, updated, diagnostics = [], [], []
     for iteration in range(num_iterations):
         optimizer.param_groups[0]["lr"] = (1.0 - iteration / num_iterations) * cfg.optim.lr
         for step in range(num_steps):
@@ -140,6 +161,7 @@ def plain_ppo(cfg, warmup: int, batches: int, clock=time.perf_counter) -> float:
                 delta = rewards[t] + gamma * nextvalues - values[t]
                 advantages[t] = lastgaelam = delta + gamma * lam * lastgaelam
             returns = advantages + values
+        collected.append(clock())
 
         b_obs, b_actions = obs.reshape(-1, obs_dim), actions.reshape(-1, act_dim)
         b_logprobs, b_advantages, b_returns, b_values = (x.reshape(-1) for x in (logprobs, advantages, returns, values))
@@ -166,9 +188,9 @@ def plain_ppo(cfg, warmup: int, batches: int, clock=time.perf_counter) -> float:
                 nn.utils.clip_grad_norm_(agent.parameters(), cfg.optim.max_grad_norm)
                 optimizer.step()
         diagnostics.append((approx_kl.item(), float(np.mean(clipfracs))))  # what CleanRL logs per batch
-        stamps.append(clock())
+        updated.append(clock())
     envs.close()
-    return batches * frames_per_batch / (stamps[warmup + batches - 1] - stamps[warmup - 1])
+    return timing(collected, updated, warmup, batches, frames_per_batch)
 
 
 def main() -> None:
@@ -186,7 +208,8 @@ def main() -> None:
     clock = CLOCKS[args.clock]
     torch.set_num_threads(args.threads)
 
-    best = {"rewardpipe": 0.0, "plain": 0.0, "plain_1_env": 0.0}
+    none = Timing(0.0, 0.0, 0.0)
+    best = {"rewardpipe": none, "plain": none, "plain_1_env": none}
     with tempfile.TemporaryDirectory() as tmp:
         for repeat in range(args.repeats):
             frames = (args.warmup + args.batches) * 2048
@@ -197,21 +220,27 @@ def main() -> None:
                 one_env = ppo_config(args.task, 1, frames, f"{tmp}/one{repeat}")
                 best["plain_1_env"] = max(best["plain_1_env"], plain_ppo(one_env, args.warmup, args.batches, clock))
 
-    ratio = best["rewardpipe"] / best["plain"]
+    rewardpipe, plain = best["rewardpipe"], best["plain"]
+    ratio = rewardpipe.fps / plain.fps
     print(f"task {args.task}, {args.num_envs} envs, {args.batches} batches of 2048 frames after {args.warmup} "
           f"warm-up, best of {args.repeats}, {args.threads} torch thread(s), {args.clock} clock")
-    print(f"{'PPO training (collection + GAE + 10 x 32 updates)':52s} {'frames/s':>9s} {'vs plain':>9s}")
-    print(f"{'rewardpipe (TorchRL Collector, ClipPPOLoss, Trainer)':52s} {best['rewardpipe']:9.0f} {ratio:8.2f}x")
-    print(f"{'plain single-file PyTorch loop (CleanRL-style)':52s} {best['plain']:9.0f} {1.0:8.2f}x")
+    print(f"{'PPO training (collection + GAE + 10 x 32 updates)':52s} {'frames/s':>9s} {'vs plain':>9s} "
+          f"{'collect+GAE s':>14s} {'updates s':>10s}  (per batch)")
+    for label, row in (("rewardpipe (TorchRL Collector, ClipPPOLoss, Trainer)", rewardpipe),
+                       ("plain single-file PyTorch loop (CleanRL-style)", plain)):
+        print(f"{label:52s} {row.fps:9.0f} {row.fps / plain.fps:8.2f}x {row.collect_s:14.3f} {row.update_s:10.3f}")
     summary = {
         "task": args.task, "num_envs": args.num_envs, "batches": args.batches, "threads": args.threads, "clock": args.clock,
-        "rewardpipe_fps": round(best["rewardpipe"]), "plain_fps": round(best["plain"]),
+        "rewardpipe_fps": round(rewardpipe.fps), "plain_fps": round(plain.fps),
+        "rewardpipe_collect_s": round(rewardpipe.collect_s, 3), "plain_collect_s": round(plain.collect_s, 3),
+        "rewardpipe_update_s": round(rewardpipe.update_s, 3), "plain_update_s": round(plain.update_s, 3),
         "ratio": round(ratio, 3), "target_ge_1.0x": ratio >= 1.0,
     }
     if args.cleanrl_default:
-        print(f"{'  the same loop with 1 env (CleanRL default)':52s} {best['plain_1_env']:9.0f} "
-              f"{best['plain_1_env'] / best['plain']:8.2f}x   (rewardpipe: {best['rewardpipe'] / best['plain_1_env']:.2f}x it)")
-        summary |= {"plain_1_env_fps": round(best["plain_1_env"]), "ratio_vs_1_env": round(best["rewardpipe"] / best["plain_1_env"], 3)}
+        one = best["plain_1_env"]
+        print(f"{'  the same loop with 1 env (CleanRL default)':52s} {one.fps:9.0f} "
+              f"{one.fps / plain.fps:8.2f}x   (rewardpipe: {rewardpipe.fps / one.fps:.2f}x it)")
+        summary |= {"plain_1_env_fps": round(one.fps), "ratio_vs_1_env": round(rewardpipe.fps / one.fps, 3)}
     print(json.dumps(summary))
 
 
