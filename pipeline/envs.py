@@ -61,7 +61,6 @@ __all__ = [
     "BatchedMetaWorldEnv",
     "goal_variations",
     "make_gym_env",
-    "batch_gym_envs",
     "make_env",
     "make_batched_env",
     "make_multitask_env",
@@ -289,20 +288,11 @@ def make_env(
     return env
 
 
-def _vector_env(task: str, num_envs: int, seed: int, goal_index: int | None, max_episode_steps: int,
+def _task_batch(task: str, num_envs: int, seed: int, goal_index: int | None, max_episode_steps: int,
                 record_state: bool = False, bounds: tuple[np.ndarray, np.ndarray] | None = None) -> BatchedMetaWorldEnv:
     # All rows share the goal variations of ``seed``; a reset with ``seed`` seeds row i
     # with seed + i, so each draws its own sequence of goals.
     gym_envs = [make_gym_env(task, seed, goal_index, max_episode_steps, record_state=record_state) for _ in range(num_envs)]
-    return batch_gym_envs(gym_envs, record_state, bounds)
-
-
-def batch_gym_envs(gym_envs: Sequence[gym.Env], record_state: bool = False,
-                   bounds: tuple[np.ndarray, np.ndarray] | None = None) -> BatchedMetaWorldEnv:
-    """Built gym envs of one task as one TorchRL env of batch ``[len(gym_envs)]`` (a :class:`BatchedMetaWorldEnv`).
-
-    Without the standard transforms, so a caller that keeps envs across rollouts picks its own.
-    """
     return BatchedMetaWorldEnv(gym_envs, record_state, bounds)
 
 
@@ -312,13 +302,15 @@ class BatchedMetaWorldEnv(EnvBase):
     What ``GymWrapper`` over a gymnasium ``SyncVectorEnv`` (autoreset off) gives, with the same
     seeds, resets and values, in ~0.2 ms less per batched step of 4 envs (a fifth of the
     TorchRL stack PPO collects through; ``benchmarks/ppo_speed.py``): each row's step is written
-    straight into float32 arrays (the observation, with the task's true bounds; the reward)
-    and only ``success`` and ``goal_index`` (and ``mujoco_state``) are read from its info,
-    instead of gathering every info key of every row and casting float64 afterwards.
+    into float32 arrays, one numpy call per key (the observation, with the task's true bounds;
+    the reward), and only ``success`` and ``goal_index`` (and ``mujoco_state``) are read from
+    the info, instead of gathering every info key of every row and casting float64 afterwards.
     ``terminated`` is Meta-World's (never set); ``truncated`` is the ``TimeLimit``'s.
 
     Seeds follow ``SyncVectorEnv.reset``: an int seeds row ``i`` with ``seed + i``, a list
     gives each row its own, and a partial reset (``_reset``) resets only the rows it marks.
+    No transforms: :func:`make_batched_env` adds the standard ones, and a caller that keeps
+    envs across rollouts (the dataset builder) picks its own.
 
     Args:
         gym_envs (sequence of gym.Env): envs of one task (:func:`make_gym_env`).
@@ -381,8 +373,9 @@ class BatchedMetaWorldEnv(EnvBase):
             raise ValueError(f"a reset of {n} envs takes {n} seeds, got {len(seeds)}")
         mask = None if tensordict is None else tensordict.get("_reset", None)
         rows = list(range(n)) if mask is None else mask.reshape(n).nonzero().flatten().tolist()
-        self._arrays["truncated"][rows] = False
-        self._write(rows, [self.gym_envs[row].reset(seed=seeds[row]) for row in rows])
+        if rows:
+            self._arrays["truncated"][rows] = False
+            self._write(rows, [self.gym_envs[row].reset(seed=seeds[row]) for row in rows])
         return self._output(("observation", "truncated", *self._info))
 
     def _set_seed(self, seed: int | None) -> None:
@@ -418,11 +411,11 @@ def make_batched_env(
         raise ValueError(f"num_workers must be >= 1 and divide num_envs={num_envs}, got {num_workers}")
     per_worker = num_envs // num_workers
     if num_workers == 1:
-        base = _vector_env(task, num_envs, seed, goal_index, max_episode_steps, record_state)
+        base = _task_batch(task, num_envs, seed, goal_index, max_episode_steps, record_state)
     else:
         base = ParallelEnv(
             num_workers,
-            functools.partial(_vector_env, task, per_worker, seed, goal_index, max_episode_steps, record_state),
+            functools.partial(_task_batch, task, per_worker, seed, goal_index, max_episode_steps, record_state),
             mp_start_method="spawn",
         )
     env = TransformedEnv(base, _standard_transforms())
@@ -444,7 +437,7 @@ def _task_env(task: str, task_index: int, num_tasks: int, num_envs: int, seed: i
     """One task's vector env with its one-hot id appended (a module-level function: ParallelEnv pickles it)."""
     from transforms.task_onehot import TaskOneHot  # transforms import the planners, which import this module
 
-    env = _vector_env(task, num_envs, seed, None, max_episode_steps, bounds=bounds)
+    env = _task_batch(task, num_envs, seed, None, max_episode_steps, bounds=bounds)
     return TransformedEnv(env, TaskOneHot(task_index, num_tasks))
 
 

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 from pipeline.envs import (
@@ -75,6 +76,30 @@ def test_batched_env_rows_are_the_gym_envs_stepped_by_hand():
             if truncated:
                 obs, info = gym_env.reset()
     assert batched["next", "truncated"].sum() == 2 * (steps // length)
+
+
+def test_a_partial_reset_resets_only_the_marked_rows():
+    task, seed, action = "reach-v3", 5, torch.full((2, 4), 0.5)
+    env = make_batched_env(task, num_envs=2, seed=seed).base_env
+    env.reset()
+    for _ in range(3):
+        env.step(TensorDict(action=action, batch_size=[2]))
+    out = env.reset(TensorDict(_reset=torch.tensor([[False], [True]]), batch_size=[2]))
+    after = env.step(TensorDict(action=action, batch_size=[2]))["next", "observation"]
+    references = []
+    for row in range(2):  # the rows' gym envs by hand: 4 steps for row 0; 3 steps, a reset and a step for row 1
+        gym_env = make_gym_env(task, seed)
+        gym_env.reset(seed=seed + row)
+        gym_env.reset()
+        for _ in range(3):
+            gym_env.step(action[row].numpy())
+        if row == 1:
+            obs, info = gym_env.reset()
+            np.testing.assert_array_equal(out["observation"][1].numpy(), obs.astype(np.float32))
+            assert out["goal_index"][1].item() == info["goal_index"]
+        references.append(gym_env.step(action[row].numpy())[0].astype(np.float32))
+    np.testing.assert_array_equal(after.numpy(), np.stack(references))
+    assert env.reset(TensorDict(_reset=torch.zeros(2, 1, dtype=torch.bool), batch_size=[2]))["observation"].shape == (2, 39)
 
 
 def test_batched_env_across_processes():

@@ -48,7 +48,7 @@ from pipeline.data.episodes import (
     read_metadata,
 )
 from pipeline.io import write_json_atomic
-from pipeline.envs import MAX_EPISODE_STEPS, batch_gym_envs, check_task, goal_variations, make_batched_env, make_gym_env
+from pipeline.envs import MAX_EPISODE_STEPS, BatchedMetaWorldEnv, check_task, goal_variations, make_batched_env, make_gym_env
 from pipeline.experts import POLICY_LABELS, BehaviourMix, make_behaviour_policy
 
 __all__ = ["ROLLOUT_ENVS", "collect_episodes", "shard_plan", "shard_seed"]
@@ -186,7 +186,7 @@ class _BatchedRollout:
     def __init__(self, gym_envs: list[_PooledEnv], max_episode_steps: int):
         self.gym_envs = gym_envs
         self.shape = (len(gym_envs), max_episode_steps)
-        self.env = TransformedEnv(batch_gym_envs(gym_envs), Compose(InitTracker(), StepCounter()))
+        self.env = TransformedEnv(BatchedMetaWorldEnv(gym_envs), Compose(InitTracker(), StepCounter()))
         self.policy = BehaviourMix()
         self.collector = Collector(self.env, self.policy, frames_per_batch=math.prod(self.shape), total_frames=-1,
                                    track_traj_ids=False)
