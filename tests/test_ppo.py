@@ -196,6 +196,19 @@ def test_a_run_dir_of_other_settings_is_refused_before_training(short_run, capsy
     assert read_csv(short_run, "train/lr")[-1][0] == 512  # nothing was trained
 
 
+def test_the_entropy_term_is_computed_only_with_a_coefficient(tmp_path):
+    batch = TensorDict(observation=torch.randn(8, 39), action=torch.rand(8, 4) * 2 - 1, action_log_prob=torch.zeros(8),
+                       advantage=torch.randn(8, 1), value_target=torch.randn(8, 1), state_value=torch.randn(8, 1),
+                       batch_size=[8])
+    without = make_ppo_trainer(small_config(tmp_path / "a", "eval.every_frames=0")).loss_module
+    with_bonus = make_ppo_trainer(small_config(tmp_path / "b", "eval.every_frames=0", "loss.entropy_coef=0.01")).loss_module
+    assert "loss_entropy" not in without(batch.clone()).keys()
+    out = with_bonus(batch.clone())
+    # a state-independent Gaussian: entropy = sum over the 4 dims of 0.5 + 0.5 log(2 pi) + log(scale), scale 1 at the start
+    assert out["entropy"].item() == pytest.approx(4 * (0.5 + 0.5 * math.log(2 * math.pi)), rel=1e-5)
+    assert out["loss_entropy"].item() == pytest.approx(-0.01 * out["entropy"].item(), rel=1e-5)
+
+
 @pytest.mark.parametrize("video_format", ["gif", "pt"])
 def test_evaluation_video_is_rendered_off_screen(tmp_path, video_format):
     run_dir = tmp_path / "run"
