@@ -18,13 +18,21 @@ from safetensors.torch import save as safetensors_bytes
 
 __all__ = ["write_bytes_atomic", "write_json_atomic", "save_safetensors", "load_safetensors"]
 
+_UMASK = os.umask(0o022)  # read once (setting it is the only way), then put back: new files get 0o666 less it
+os.umask(_UMASK)
+
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary file and ``os.replace``."""
+    """Write ``data`` to ``path`` through a temporary file and ``os.replace``.
+
+    The file gets the permissions a plain ``open`` would give it (``0o666`` less the umask),
+    not ``mkstemp``'s owner-only ``0o600``: figures, videos and checkpoints are for sharing.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.chmod(handle, 0o666 & ~_UMASK)
         with os.fdopen(handle, "wb") as file:
             file.write(data)
             file.flush()
