@@ -112,6 +112,18 @@ def test_running_norm_matches_gymnasium_running_mean_std_and_has_no_nan_on_const
     assert torch.isfinite(out).all() and out.abs().max() <= 10.0
 
 
+def test_running_norm_in_steps_is_one_update_per_step():
+    x = torch.randn(6, 4, 3, generator=torch.Generator().manual_seed(0)) * 3 + 100  # far from the prior mean 0
+    stepped, at_once = RunningNorm(3), RunningNorm(3)
+    scales = []
+    for t in range(6):
+        stepped.update(x[t])
+        scales.append(stepped.scale.clone())
+    torch.testing.assert_close(at_once.update_in_steps(x), torch.stack(scales), rtol=1e-12, atol=0)
+    for name in ("count", "mean", "var"):
+        torch.testing.assert_close(getattr(at_once, name), getattr(stepped, name), rtol=1e-12, atol=0)
+
+
 def test_return_scaling_matches_gymnasium_normalize_reward():
     gamma = 0.9
     env = make_batched_env("reach-v3", num_envs=1, seed=0).append_transform(ReturnScaling(gamma=gamma))

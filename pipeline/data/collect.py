@@ -54,8 +54,7 @@ from pipeline.experts import POLICY_LABELS, BehaviourMix, make_behaviour_policy
 __all__ = ["ROLLOUT_ENVS", "collect_episodes", "shard_plan", "shard_seed"]
 
 #: Episodes stepped side by side in one rollout (whole shards, at least one shard); 52 (a
-#: whole preference-set goal shard) measured no faster: fewer batched steps, but each env's
-#: step slows down as more envs take turns.
+#: whole preference-set goal shard) measured no faster (0.86x the naive loop either way), 5 slower.
 ROLLOUT_ENVS = 20
 
 _PACKAGES = ("rewardpipe", "torch", "torchrl", "tensordict", "gymnasium", "metaworld", "mujoco", "numpy")

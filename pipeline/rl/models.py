@@ -77,6 +77,25 @@ class RunningNorm(nn.Module):
         self.var.copy_(m2 / total)
         self.count.copy_(total)
 
+    @torch.no_grad()
+    def update_in_steps(self, x: torch.Tensor) -> torch.Tensor:
+        """Add ``x`` (``[T, N, *shape]``) one step ``t`` at a time; return the scale after each step (``[T, *shape]``).
+
+        The same statistics as ``T`` calls of :meth:`update`, to float64 round-off, from prefix
+        sums over steps taken about the current mean (so no cancellation), in one pass.
+        """
+        x = x.detach().to(torch.float64)
+        steps, per_step = x.shape[0], x.shape[1]
+        shifted = x - self.mean
+        counts = self.count + per_step * torch.arange(1, steps + 1, dtype=torch.float64)  # [T]
+        count = counts.reshape(steps, *[1] * len(self.shape))
+        mean_shift = shifted.sum(1).cumsum(0) / count  # the mean after step t, less the current mean
+        var = (self.count * self.var + shifted.square().sum(1).cumsum(0)) / count - mean_shift.square()
+        self.count.copy_(counts[-1])
+        self.mean.add_(mean_shift[-1])
+        self.var.copy_(var[-1])
+        return (var + self.epsilon).sqrt()
+
     @property
     def scale(self) -> torch.Tensor:
         """``sqrt(var + epsilon)``, float64."""

@@ -201,12 +201,16 @@ class ReturnScaling(Transform):
         # Episode state, like the env's own: not saved (a resumed run starts new episodes).
         self.register_buffer("discounted_return", None, persistent=False)
 
-    def _scale(self, reward: torch.Tensor, terminated: torch.Tensor) -> torch.Tensor:
-        """One step of every env: ``[*B, 1]`` rewards in, scaled rewards out, the running return updated."""
+    def _next_return(self, reward: torch.Tensor, terminated: torch.Tensor) -> torch.Tensor:
+        """One step of every env's running return (``[*B, 1]``), restarted for a new batch shape."""
         if self.discounted_return is None or self.discounted_return.shape != reward.shape:
             self.discounted_return = torch.zeros_like(reward, dtype=torch.float64)
         self.discounted_return = self.discounted_return * self.gamma * (~terminated) + reward
-        self.return_stats.update(self.discounted_return)
+        return self.discounted_return
+
+    def _scale(self, reward: torch.Tensor, terminated: torch.Tensor) -> torch.Tensor:
+        """One step of every env: ``[*B, 1]`` rewards in, scaled rewards out, the running return updated."""
+        self.return_stats.update(self._next_return(reward, terminated))
         return (reward / self.return_stats.scale).to(reward.dtype)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -219,30 +223,13 @@ class ReturnScaling(Transform):
 
         The reward is read from ``("next", in_key)``; successive batches continue the running
         return, so a run gives the same rewards (to float64 round-off) whether its env or its
-        collector scales them. Step ``t``'s scale holds the returns of all steps up to ``t``:
-        the running statistics after each step come from prefix sums over time, taken about
-        the statistics' previous mean (no cancellation), instead of one update per step.
+        collector scales them. Step ``t``'s scale holds the returns of all steps up to ``t``
+        (:meth:`~pipeline.rl.models.RunningNorm.update_in_steps`: one pass, not one update per step).
         """
         reward, terminated = tensordict.get(("next", self.in_keys[0])), tensordict.get(("next", "terminated"))
         steps = reward.shape[-2]
-        if self.discounted_return is None or self.discounted_return.shape != reward[..., 0, :].shape:
-            self.discounted_return = torch.zeros_like(reward[..., 0, :], dtype=torch.float64)
-        returns, carried = [], self.discounted_return
-        for t in range(steps):
-            carried = carried * self.gamma * (~terminated[..., t, :]) + reward[..., t, :]
-            returns.append(carried)
-        self.discounted_return = carried
-        returns = torch.stack(returns, -2).movedim(-2, 0).reshape(steps, -1)  # [T, envs]
-        stats = self.return_stats
-        count0, mean0, var0 = stats.count, stats.mean, stats.var
-        shifted = returns - mean0
-        count = count0 + returns.shape[1] * torch.arange(1, steps + 1, dtype=torch.float64)
-        sum1, sum2 = shifted.sum(1).cumsum(0), shifted.square().sum(1).cumsum(0)
-        mean_shift = sum1 / count  # the mean after step t, less mean0 (mean0 itself counts count0 times as 0)
-        var = (count0 * var0 + sum2) / count - mean_shift.square()
-        scale = (var + stats.epsilon).sqrt().reshape(steps, *[1] * (reward.dim() - 2), 1).movedim(0, -2)
+        returns = torch.stack([self._next_return(reward[..., t, :], terminated[..., t, :]) for t in range(steps)])
+        scale = self.return_stats.update_in_steps(returns.reshape(steps, -1))  # [T]: every env's return up to t
+        scale = scale.reshape(steps, *[1] * (reward.dim() - 2), 1).movedim(0, -2)
         tensordict.set(("next", self.out_keys[0]), (reward / scale).to(reward.dtype))
-        stats.count.copy_(count[-1])
-        stats.mean.add_(mean_shift[-1])
-        stats.var.copy_(var[-1])
         return tensordict
