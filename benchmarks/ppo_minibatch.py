@@ -27,11 +27,11 @@ import tempfile
 import torch
 from common import CLOCKS
 from ppo_speed import plain_ppo, ppo_config, rewardpipe_ppo
-from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
 from torchrl.objectives.value import GAE
 
 from pipeline.rl import make_ppo_trainer
-from pipeline.rl.ppo import estimate_advantages
+from pipeline.rl.ppo import estimate_advantages, loss_inputs
 
 
 def collected_batch(cfg):
@@ -40,7 +40,7 @@ def collected_batch(cfg):
     loss = trainer.loss_module
     batch = next(iter(trainer.collector))
     gae = GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda, value_network=None)
-    batch = estimate_advantages(batch, loss.critic_network, gae).reshape(-1)
+    batch = estimate_advantages(batch, loss.critic_network, gae).reshape(-1).select(*loss_inputs(loss))  # what the buffer keeps
     trainer.collector.shutdown()
     return batch, loss, trainer.optimizer
 
@@ -78,8 +78,8 @@ def main() -> None:
         generator = torch.Generator().manual_seed(0)
         minibatches = [batch[torch.randperm(batch.numel(), generator=generator)[:minibatch_size]] for _ in range(args.steps)]
         params = [p for group in optimizer.param_groups for p in group["params"]]
-        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(batch.numel()), sampler=SamplerWithoutReplacement(),
-                                        batch_size=minibatch_size)
+        buffer = ReplayBuffer(storage=LazyTensorStorage(batch.numel()), sampler=SamplerWithoutReplacement(),
+                              batch_size=minibatch_size)
         buffer.extend(batch)
 
         def clip_loss_backward(minibatch):

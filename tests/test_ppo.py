@@ -112,6 +112,18 @@ def test_running_norm_matches_gymnasium_running_mean_std_and_has_no_nan_on_const
     assert torch.isfinite(out).all() and out.abs().max() <= 10.0
 
 
+def test_running_norm_forward_follows_updates_and_loaded_statistics():
+    x = torch.randn(50, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 4 + 2
+    trained, loaded = RunningNorm(3), RunningNorm(3)
+    trained.update(x.float())
+    expected = ((x - trained.mean) / trained.scale).float()
+    torch.testing.assert_close(trained(x.float()), expected, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(loaded(x.float()), x.float())  # the prior: mean 0, variance 1
+    loaded.load_state_dict(trained.state_dict())  # what a resumed run does
+    torch.testing.assert_close(loaded(x.float()), expected, rtol=1e-5, atol=1e-5)
+    assert set(trained.state_dict()) == {"count", "mean", "var"}  # the float32 copies are not checkpointed
+
+
 def test_running_norm_in_steps_is_one_update_per_step():
     x = torch.randn(6, 4, 3, generator=torch.Generator().manual_seed(0)) * 3 + 100  # far from the prior mean 0
     stepped, at_once = RunningNorm(3), RunningNorm(3)

@@ -38,7 +38,10 @@ class RunningNorm(nn.Module):
     under the statistics that produced them. The update is the float64 parallel
     (Chan et al.) one of gymnasium's ``RunningMeanStd``: no negative variance from
     round-off on near-constant coordinates (``E[x^2] - E[x]^2`` in float32, as in
-    TorchRL's ``VecNormV2``, gives NaN on some of Meta-World's).
+    TorchRL's ``VecNormV2``, gives NaN on some of Meta-World's). The forward pass reads
+    float32 copies of the mean and scale, refreshed whenever the statistics change (an
+    update, a loaded state dict): it runs at every step and twice per minibatch, and
+    float64 arithmetic on float32 observations costs it ~3x (~14 us a call).
 
     Args:
         shape (int or tuple of int): the shape of one input (its trailing dimensions).
@@ -63,6 +66,15 @@ class RunningNorm(nn.Module):
         self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
         self.register_buffer("mean", torch.zeros(self.shape, dtype=torch.float64))
         self.register_buffer("var", torch.ones(self.shape, dtype=torch.float64))
+        self.register_buffer("_forward_mean", torch.zeros(self.shape), persistent=False)  # float32 copies
+        self.register_buffer("_forward_scale", torch.ones(self.shape), persistent=False)
+        self._refresh_forward()
+        self.register_load_state_dict_post_hook(lambda module, _: module._refresh_forward())
+
+    @torch.no_grad()
+    def _refresh_forward(self) -> None:
+        self._forward_mean.copy_(self.mean)
+        self._forward_scale.copy_(self.scale)
 
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
@@ -76,6 +88,7 @@ class RunningNorm(nn.Module):
         self.mean.add_(delta * batch_count / total)
         self.var.copy_(m2 / total)
         self.count.copy_(total)
+        self._refresh_forward()
 
     @torch.no_grad()
     def update_in_steps(self, x: torch.Tensor) -> torch.Tensor:
@@ -94,6 +107,7 @@ class RunningNorm(nn.Module):
         self.count.copy_(counts[-1])
         self.mean.add_(mean_shift[-1])
         self.var.copy_(var[-1])
+        self._refresh_forward()
         return (var + self.epsilon).sqrt()
 
     @property
@@ -102,7 +116,7 @@ class RunningNorm(nn.Module):
         return (self.var + self.epsilon).sqrt()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        out = ((x - self.mean) / self.scale).to(x.dtype)
+        out = ((x - self._forward_mean) / self._forward_scale).to(x.dtype)
         return out if self.clip is None else out.clamp(-self.clip, self.clip)
 
 

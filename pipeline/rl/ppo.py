@@ -45,7 +45,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.checkpoint import Checkpoint, CheckpointRotation
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
 from torchrl.envs import ClipTransform, Compose, TransformedEnv
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
@@ -68,7 +68,7 @@ from pipeline.rl.models import RunningNorm, make_actor, make_critic
 from pipeline.rl.rewards import CollectedBatches, ReturnScaling, make_reward_transform
 from transforms import TaskOneHot
 
-__all__ = ["run_tasks", "make_ppo_env", "make_ppo_reward", "estimate_advantages", "make_ppo_trainer", "train_ppo"]
+__all__ = ["run_tasks", "make_ppo_env", "make_ppo_reward", "estimate_advantages", "loss_inputs", "make_ppo_trainer", "train_ppo"]
 
 EVAL_SEED_OFFSET = 10_000  # evaluation envs draw other goals than the training envs
 RESUMABLE_KEYS = {"progress", "collector.total_frames"}  # may change when a run resumes
@@ -137,6 +137,12 @@ def estimate_advantages(batch: TensorDictBase, critic: TensorDictModuleBase, gae
     return gae(batch)
 
 
+def loss_inputs(loss: ClipPPOLoss) -> list:
+    """The entries of a batch that ``loss`` reads: all that the buffer keeps of a batch."""
+    keys = loss.tensor_keys
+    return ["observation", keys.action, keys.sample_log_prob, keys.advantage, keys.value_target, keys.value]
+
+
 def make_ppo_trainer(cfg) -> Trainer:
     """Assemble PPO for ``cfg`` (a :class:`~pipeline.config.TrainPPOConfig`).
 
@@ -169,9 +175,10 @@ def make_ppo_trainer(cfg) -> Trainer:
         postproc=reward,
     )
 
-    # ---- buffer: one batch, minibatches drawn without replacement (a fresh order every epoch)
+    # ---- buffer: one batch, minibatches drawn without replacement (a fresh order every epoch);
+    # a plain ReplayBuffer of TensorDicts: no priorities, so no "index" entry written per sample (~40 us less)
     minibatch_size = cfg.collector.frames_per_batch // cfg.optim.num_minibatches
-    buffer = TensorDictReplayBuffer(
+    buffer = ReplayBuffer(
         storage=LazyTensorStorage(cfg.collector.frames_per_batch),
         sampler=SamplerWithoutReplacement(),
         batch_size=minibatch_size,
@@ -222,9 +229,7 @@ def make_ppo_trainer(cfg) -> Trainer:
     )
     # batch_process: advantages first, then the buffer copies the entries the loss reads
     trainer.register_op("batch_process", functools.partial(estimate_advantages, critic=critic, gae=gae))
-    keys = loss.tensor_keys
-    learnt = ["observation", keys.action, keys.sample_log_prob, keys.advantage, keys.value_target, keys.value]
-    ReplayBufferHook(buffer, keys=learnt).register(trainer)
+    ReplayBufferHook(buffer, keys=loss_inputs(loss)).register(trainer)
     if obs_norm is not None:
         ObservationStatsHook(obs_norm).register(trainer)
     if return_scaling is not None:
