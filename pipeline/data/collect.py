@@ -53,9 +53,12 @@ from pipeline.experts import POLICY_LABELS, BehaviourMix, make_behaviour_policy
 
 __all__ = ["ROLLOUT_ENVS", "collect_episodes", "shard_plan", "shard_seed"]
 
-#: Episodes stepped side by side in one rollout (whole shards, at least one shard); 52 (a
-#: whole preference-set goal shard) measured no faster (0.86x the naive loop either way), 5 slower.
-ROLLOUT_ENVS = 20
+#: Episodes stepped side by side in one rollout (whole shards, at least one shard). Each rollout
+#: pays TorchRL's cost per batched step (~0.5 ms) 500 times, and each extra row makes every row's
+#: MuJoCo step slower (the rows' models and data fall out of cache: +6% at 20 rows, +12-18% at
+#: 52). 27 steps a 52-episode goal shard of seed 003's mix (shards of 5) in two rollouts (25 + 27)
+#: instead of 20's three (20 + 20 + 12): ~5% more episodes/s (benchmarks/dataset_throughput.py).
+ROLLOUT_ENVS = 27
 
 _PACKAGES = ("rewardpipe", "torch", "torchrl", "tensordict", "gymnasium", "metaworld", "mujoco", "numpy")
 
