@@ -163,3 +163,16 @@ def test_one_reset_per_episode(tmp_path, monkeypatch):
     monkeypatch.setattr(collect_module, "_pool", None)  # the pool's envs are built here, not reset when built
     _collect(tmp_path / "counted", goal_index=4)
     assert seeds == [shard_seed(0, 0), shard_seed(0, 0) + 1, shard_seed(0, 1), shard_seed(0, 2), shard_seed(0, 2) + 1]
+
+
+def test_a_pool_compiles_its_model_once_as_it_grows(tmp_path, monkeypatch):
+    """Rollouts of 1 then 3 envs build 3 envs from one compilation (a Meta-World XML takes ~0.2 s to compile)."""
+    import mujoco
+
+    compiled = []
+    real_compile = mujoco.MjModel.from_xml_path
+    monkeypatch.setattr(mujoco.MjModel, "from_xml_path", lambda path, *a, **k: compiled.append(path) or real_compile(path, *a, **k))
+    monkeypatch.setattr(collect_module, "ROLLOUT_ENVS", 3)
+    monkeypatch.setattr(collect_module, "_pool", None)
+    _collect(tmp_path / "grown", policy_mix={"expert": 1, "random": 3}, num_envs=3)  # rollouts of 1 row, then 3
+    assert len(collect_module._pool.gym_envs) == 3 and len(compiled) == 1

@@ -224,14 +224,13 @@ class _BatchedRollout:
 
 
 @contextlib.contextmanager
-def _compiled_once():
-    """Envs built inside share one MuJoCo compilation per model file and get copies of it.
+def _compiled_once(compiled: dict):
+    """Envs built inside share one MuJoCo compilation per model file (kept in ``compiled``) and get copies of it.
 
-    Compiling a Meta-World XML takes ~0.13 s per env, a copy of the compiled model ~0.01 s;
+    Compiling a Meta-World XML takes ~0.13-0.25 s per env, a copy of the compiled model ~0.01 s;
     the copy is the same model (envs then change their own copy, as they would a fresh one).
     """
     compile_model = mujoco.MjModel.from_xml_path
-    compiled = {}
 
     def copy_of_compiled(path, *args, **kwargs):
         key = (str(path), args, tuple(sorted(kwargs.items())))
@@ -253,10 +252,11 @@ class _EnvPool:
         self.key = (task, max_episode_steps)
         self.gym_envs: list = []
         self.rollouts: dict[int, _BatchedRollout] = {}
+        self._compiled: dict = {}  # the task's compiled model, for envs added when a wider rollout comes
 
     def rollout(self, rows: int, seed: int) -> _BatchedRollout:
         """``rows`` envs; new ones are built with the goal variations of ``seed``, the ones its rollout sets (cached)."""
-        with _compiled_once():
+        with _compiled_once(self._compiled):
             while len(self.gym_envs) < rows:  # not reset here: every rollout resets its rows with their seeds
                 self.gym_envs.append(_PooledEnv(make_gym_env(self.key[0], seed, goal_index=0, max_episode_steps=self.key[1],
                                                              reset=False)))
