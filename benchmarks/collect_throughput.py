@@ -90,7 +90,7 @@ def main() -> None:
     if args.workers > 1:
         summary["multiprocess_fps"] = round(best[names[4]])
         summary["multiprocess_vs_raw_batched"] = round(best[names[4]] / raw_batched, 3)
-    summary["target_batched_ge_0.9x_raw"] = summary["batched_vs_raw_batched"] >= 0.9
+    summary["target_batched_ge_0.9x_raw"] = pipe_batched / raw_batched >= 0.9  # unrounded
     print(json.dumps(summary))
 
 

@@ -139,15 +139,17 @@ def main() -> None:
     print(f"{'configuration':44s} {'episodes/s':>10s} {'per worker':>10s} {'vs naive':>9s}")
     summary = {"task": args.task, "episodes_per_goal": episodes_per_goal, "steps": args.steps, "num_envs": args.num_envs,
                "clock": args.clock}
+    ratios = []  # unrounded: 0.8996 is not >= 0.9
     for workers in args.workers:
         naive_rate = best[f"naive gymnasium loop, {workers} worker(s)"][0]
         builder_rate, bytes_per_episode = best[f"rewardpipe dataset builder, {workers} worker(s)"]
         for name, rate in ((f"naive gymnasium loop, {workers} worker(s)", naive_rate),
                            (f"rewardpipe dataset builder, {workers} worker(s)", builder_rate)):
-            print(f"{name:44s} {rate:10.2f} {rate / workers:10.2f} {rate / naive_rate:8.2f}x")
+            print(f"{name:44s} {rate:10.2f} {rate / workers:10.2f} {rate / naive_rate:8.3f}x")
         summary[f"naive_eps_{workers}w"] = round(naive_rate, 3)
         summary[f"builder_eps_{workers}w"] = round(builder_rate, 3)
-        summary[f"builder_vs_naive_{workers}w"] = round(builder_rate / naive_rate, 3)
+        ratios.append(builder_rate / naive_rate)
+        summary[f"builder_vs_naive_{workers}w"] = round(ratios[-1], 4)
         summary["builder_bytes_per_episode"] = round(bytes_per_episode)
 
     full = PreferenceSetRecipe(max_episode_steps=args.steps)
@@ -156,7 +158,7 @@ def main() -> None:
     summary["full_set_episodes"] = full_episodes
     summary[f"full_set_hours_{most}w"] = round(full_episodes / summary[f"builder_eps_{most}w"] / 3600, 2)
     summary["full_set_gib"] = round(full_episodes * summary["builder_bytes_per_episode"] / 2**30, 2)
-    summary["target_builder_ge_0.9x_naive"] = all(summary[f"builder_vs_naive_{w}w"] >= 0.9 for w in args.workers)
+    summary["target_builder_ge_0.9x_naive"] = all(ratio >= 0.9 for ratio in ratios)
     print(f"full set: {full_episodes} episodes, ~{summary[f'full_set_hours_{most}w']} h with {most} worker(s), "
           f"~{summary['full_set_gib']} GiB on disk")
     print(json.dumps(summary))
