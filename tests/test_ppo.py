@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import pickle
 from pathlib import Path
 
 import gymnasium as gym
@@ -122,6 +123,8 @@ def test_running_norm_forward_follows_updates_and_loaded_statistics():
     loaded.load_state_dict(trained.state_dict())  # what a resumed run does
     torch.testing.assert_close(loaded(x.float()), expected, rtol=1e-5, atol=1e-5)
     assert set(trained.state_dict()) == {"count", "mean", "var"}  # the float32 copies are not checkpointed
+    unpickled = pickle.loads(pickle.dumps(trained))  # as a policy sent to collector processes
+    torch.testing.assert_close(unpickled(x.float()), expected, rtol=1e-5, atol=1e-5)
 
 
 def test_running_norm_in_steps_is_one_update_per_step():

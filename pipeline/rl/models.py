@@ -69,12 +69,15 @@ class RunningNorm(nn.Module):
         self.register_buffer("_forward_mean", torch.zeros(self.shape), persistent=False)  # float32 copies
         self.register_buffer("_forward_scale", torch.ones(self.shape), persistent=False)
         self._refresh_forward()
-        self.register_load_state_dict_post_hook(lambda module, _: module._refresh_forward())
 
     @torch.no_grad()
     def _refresh_forward(self) -> None:
         self._forward_mean.copy_(self.mean)
         self._forward_scale.copy_(self.scale)
+
+    def _load_from_state_dict(self, *args, **kwargs) -> None:
+        super()._load_from_state_dict(*args, **kwargs)
+        self._refresh_forward()  # the loaded statistics, also in the float32 copies
 
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
