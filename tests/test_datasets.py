@@ -176,3 +176,20 @@ def test_a_pool_compiles_its_model_once_as_it_grows(tmp_path, monkeypatch):
     monkeypatch.setattr(collect_module, "_pool", None)
     _collect(tmp_path / "grown", policy_mix={"expert": 1, "random": 3}, num_envs=3)  # rollouts of 1 row, then 3
     assert len(collect_module._pool.gym_envs) == 3 and len(compiled) == 1
+
+
+def test_fixed_goal_rows_share_one_model_and_give_the_data_of_own_copies(tmp_path, monkeypatch):
+    """A fixed goal's pool steps every row on one MuJoCo model; envs with their own copies give the same bytes."""
+    mix = {"expert": 2, "expert_other_goal": 2, "random": 1}
+    monkeypatch.setattr(collect_module, "_pool", None)
+    shared = _collect(tmp_path / "shared", policy_mix=mix, action_noise_std=0.1, goal_index=7)
+    models = {id(env.unwrapped.model) for env in collect_module._pool.gym_envs}
+    assert len(collect_module._pool.gym_envs) == 5 and len(models) == 1
+    monkeypatch.setattr(collect_module, "_pool", None)
+    _collect(tmp_path / "random", policy_mix=mix)  # a random goal per row: every env owns a copy
+    assert len({id(env.unwrapped.model) for env in collect_module._pool.gym_envs}) == 5
+    monkeypatch.setattr(collect_module, "_rows_share_a_model", lambda goal_index: False)
+    monkeypatch.setattr(collect_module, "_pool", None)
+    copies = _collect(tmp_path / "copies", policy_mix=mix, action_noise_std=0.1, goal_index=7)
+    assert len({id(env.unwrapped.model) for env in collect_module._pool.gym_envs}) == 5
+    assert (shared.episodes() == copies.episodes()).all()

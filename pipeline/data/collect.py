@@ -9,8 +9,9 @@ Speed. Several shards are stepped as one batched rollout (up to :data:`ROLLOUT_E
 episodes side by side, each shard's rows acting with its own policy through
 :class:`~pipeline.experts.BehaviourMix`), and the batched env with its Collector is kept
 per process and re-targeted to the next dataset's goal variations instead of being
-rebuilt (and the pool's envs copy one compiled MuJoCo model): TorchRL's cost per batched
-step and MuJoCo's model loading (~0.13 s per env) are paid once for many episodes. A row is
+rebuilt (and the pool's envs are made from one compiled MuJoCo model, shared by all of them
+when the goal variation is fixed): TorchRL's cost per batched step and MuJoCo's model loading
+(~0.13 s per env) are paid once for many episodes. A row is
 reset once per episode, with its seed (:class:`_PooledEnv` skips the resets the Collector
 does on its own; a Meta-World reset costs ~60 steps). The data is the same as one rollout
 per shard on fresh envs (rows are reset with their shard's seeds, and a Meta-World reset
@@ -24,6 +25,7 @@ import copy
 import math
 import os
 import shutil
+from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
@@ -195,13 +197,13 @@ class _BatchedRollout:
         self.batches = iter(self.collector)
         self._fake = self.env.fake_tensordict()
 
-    def run(self, task: str, seed: int, goal_index: int | None, policies: list, row_seeds: list[int]) -> TensorDict:
-        """One episode per row: the goal variations of ``seed`` (as ``make_gym_env``), rows reset with ``row_seeds``."""
+    def run(self, goals: Sequence, goal_index: int | None, policies: list, row_seeds: list[int]) -> TensorDict:
+        """One episode per row on the task's goal variations ``goals`` (fixed ``goal_index`` or random), rows reset with ``row_seeds``."""
         for gym_env in self.gym_envs:
-            goals = gym_env.env  # the GoalVariation wrapper
-            goals.tasks = list(goal_variations(task, seed))
-            goals.fixed_goal = goal_index
-            goals.goal_index = 0 if goal_index is None else goal_index
+            variations = gym_env.env  # the GoalVariation wrapper
+            variations.tasks = list(goals)
+            variations.fixed_goal = goal_index
+            variations.goal_index = 0 if goal_index is None else goal_index
         self.policy.set_groups(policies)
         self.policy(self._fake.clone())  # a new Collector per shard ran its policy once: the streams start one step in
         self.collector.reset(seed=row_seeds)
@@ -224,39 +226,57 @@ class _BatchedRollout:
 
 
 @contextlib.contextmanager
-def _compiled_once(compiled: dict):
-    """Envs built inside share one MuJoCo compilation per model file (kept in ``compiled``) and get copies of it.
+def _compiled_once(compiled: dict, share: bool):
+    """Envs built inside get one MuJoCo compilation per model file (kept in ``compiled``): that model itself if ``share``, else a copy.
 
-    Compiling a Meta-World XML takes ~0.13-0.25 s per env, a copy of the compiled model ~0.01 s;
-    the copy is the same model (envs then change their own copy, as they would a fresh one).
+    Compiling a Meta-World XML takes ~0.13-0.25 s per env, a copy of the compiled model (~20 MB)
+    ~0.01 s; the copy is the same model (envs then change their own copy, as they would a fresh one).
     """
     compile_model = mujoco.MjModel.from_xml_path
 
-    def copy_of_compiled(path, *args, **kwargs):
+    def compiled_model(path, *args, **kwargs):
         key = (str(path), args, tuple(sorted(kwargs.items())))
         if key not in compiled:
             compiled[key] = compile_model(path, *args, **kwargs)
-        return copy.copy(compiled[key])
+        return compiled[key] if share else copy.copy(compiled[key])
 
-    mujoco.MjModel.from_xml_path = copy_of_compiled
+    mujoco.MjModel.from_xml_path = compiled_model
     try:
         yield
     finally:
         mujoco.MjModel.from_xml_path = compile_model
 
 
+def _rows_share_a_model(goal_index: int | None) -> bool:
+    """Whether a pool's envs can step on one MuJoCo model: when every row has the same, fixed goal variation.
+
+    Meta-World writes a reset's object and goal positions into its model (``body_pos``,
+    ``site_pos``); with one goal variation they are the same numbers for every row (``set_task``
+    freezes the random vector), and a rollout resets all its rows before stepping any. Sharing
+    gives the same data (test) in ~4% less time per goal shard of seed 003: no ~20 MB model copied
+    per env, and rows stepped in turn read one model instead of 27. Random goals differ per row.
+    """
+    return goal_index is not None
+
+
 class _EnvPool:
     """This process's gym envs of one task, built once and shared by rollouts of any width."""
 
-    def __init__(self, task: str, max_episode_steps: int):
-        self.key = (task, max_episode_steps)
+    def __init__(self, task: str, max_episode_steps: int, share_model: bool):
+        self.key = (task, max_episode_steps, share_model)
         self.gym_envs: list = []
         self.rollouts: dict[int, _BatchedRollout] = {}
         self._compiled: dict = {}  # the task's compiled model, for envs added when a wider rollout comes
 
+    def goal_variations(self, seed: int) -> tuple:
+        """:func:`~pipeline.envs.goal_variations`, whose MT1 env (reset 50 times) gets its own copy of the compiled model."""
+        with _compiled_once(self._compiled, share=False):
+            return goal_variations(self.key[0], seed)
+
     def rollout(self, rows: int, seed: int) -> _BatchedRollout:
         """``rows`` envs; new ones are built with the goal variations of ``seed``, the ones its rollout sets (cached)."""
-        with _compiled_once(self._compiled):
+        self.goal_variations(seed)  # cached here, so that building an env below does not build MT1 on the shared model
+        with _compiled_once(self._compiled, share=self.key[2]):
             while len(self.gym_envs) < rows:  # not reset here: every rollout resets its rows with their seeds
                 self.gym_envs.append(_PooledEnv(make_gym_env(self.key[0], seed, goal_index=0, max_episode_steps=self.key[1],
                                                              reset=False)))
@@ -274,14 +294,15 @@ class _EnvPool:
 _pool: _EnvPool | None = None
 
 
-def _batched_rollout(task: str, rows: int, max_episode_steps: int, seed: int) -> _BatchedRollout:
-    """A rollout of ``rows`` envs from this process's pool (rebuilt when the task changes)."""
+def _env_pool(task: str, max_episode_steps: int, goal_index: int | None) -> _EnvPool:
+    """This process's pool for ``task`` (rebuilt when the task, the length or the model sharing changes)."""
     global _pool
-    if _pool is None or _pool.key != (task, max_episode_steps):
+    key = (task, max_episode_steps, _rows_share_a_model(goal_index))
+    if _pool is None or _pool.key != key:
         if _pool is not None:
             _pool.close()
-        _pool = _EnvPool(task, max_episode_steps)
-    return _pool.rollout(rows, seed)
+        _pool = _EnvPool(*key)
+    return _pool
 
 
 def _store(root: Path, metadata: dict, shards: list[dict], batch: TensorDict, bar) -> None:
@@ -350,14 +371,15 @@ def collect_episodes(
             _store(root, metadata, [shard], batch, bar)
         env.close()
     for group in _pack(todo if num_workers == 1 else [], ROLLOUT_ENVS):
-        rollout = _batched_rollout(task, sum(shard["episodes"] for shard in group), max_episode_steps, seed)
+        pool = _env_pool(task, max_episode_steps, goal_index)
+        rollout = pool.rollout(sum(shard["episodes"] for shard in group), seed)
         policies = [
             (make_behaviour_policy(shard["policy"], task, shard_seed(seed, int(shard["name"])), action_noise_std, epsilon),
              shard["episodes"], num_envs)
             for shard in group
         ]
         seeds = [shard_seed(seed, int(shard["name"])) + row for shard in group for row in range(shard["episodes"])]
-        batch = rollout.run(task, seed, goal_index, policies, seeds)
+        batch = rollout.run(pool.goal_variations(seed), goal_index, policies, seeds)
         _store(root, metadata, group, batch, bar)
     bar.close()
     metadata["complete"] = True
