@@ -139,9 +139,9 @@ def test_zero_count_labels_do_not_change_the_settings(dataset):
 
 def test_shards_stepped_together_or_alone_give_the_same_bytes(dataset, tmp_path, monkeypatch):
     """Packing shards into one rollout (envs kept across datasets) must not change the data."""
-    monkeypatch.setattr(collect_module, "ROLLOUT_ENVS", 1)  # one shard per rollout
+    monkeypatch.setattr(collect_module, "ROLLOUT_ENVS", {True: 1, False: 1})  # one shard per rollout
     alone = _collect(tmp_path / "alone", policy_mix={**MIX, "expert_other_goal": 2}, action_noise_std=0.1, goal_index=4)
-    monkeypatch.setattr(collect_module, "ROLLOUT_ENVS", 20)
+    monkeypatch.setattr(collect_module, "ROLLOUT_ENVS", {True: 20, False: 20})
     together = _collect(tmp_path / "together", policy_mix={**MIX, "expert_other_goal": 2}, action_noise_std=0.1, goal_index=4)
     assert (alone.episodes() == together.episodes()).all()
     assert (_collect(tmp_path / "again").episodes() == dataset.episodes()).all()  # random goals on the reused envs
@@ -172,7 +172,7 @@ def test_a_pool_compiles_its_model_once_as_it_grows(tmp_path, monkeypatch):
     compiled = []
     real_compile = mujoco.MjModel.from_xml_path
     monkeypatch.setattr(mujoco.MjModel, "from_xml_path", lambda path, *a, **k: compiled.append(path) or real_compile(path, *a, **k))
-    monkeypatch.setattr(collect_module, "ROLLOUT_ENVS", 3)
+    monkeypatch.setattr(collect_module, "ROLLOUT_ENVS", {True: 3, False: 3})
     monkeypatch.setattr(collect_module, "_pool", None)
     _collect(tmp_path / "grown", policy_mix={"expert": 1, "random": 3}, num_envs=3)  # rollouts of 1 row, then 3
     assert len(collect_module._pool.gym_envs) == 3 and len(compiled) == 1

@@ -55,12 +55,13 @@ from pipeline.experts import POLICY_LABELS, BehaviourMix, make_behaviour_policy
 
 __all__ = ["ROLLOUT_ENVS", "collect_episodes", "shard_plan", "shard_seed"]
 
-#: Episodes stepped side by side in one rollout (whole shards, at least one shard). Each rollout
-#: pays TorchRL's cost per batched step (~0.5 ms) 500 times, and each extra row makes every row's
-#: MuJoCo step slower (the rows' models and data fall out of cache: +6% at 20 rows, +12-18% at
-#: 52). 27 steps a 52-episode goal shard of seed 003's mix (shards of 5) in two rollouts (25 + 27)
-#: instead of 20's three (20 + 20 + 12): ~5% more episodes/s (benchmarks/dataset_throughput.py).
-ROLLOUT_ENVS = 27
+#: The most episodes stepped side by side in one rollout (whole shards, at least one shard), keyed by
+#: whether the rows share one MuJoCo model (:func:`_rows_share_a_model`). Each rollout pays TorchRL's
+#: cost per batched step (~0.25 ms) 500 times, and each extra row makes every row's MuJoCo step slower
+#: (the rows' data, and models if they own them, fall out of cache). Seed 003's 52-episode goal shard
+#: (shards of 5), timed interleaved in one process: on a shared model one rollout of 52 rows takes ~4%
+#: less time than two (25 + 27); with own models 27 was the best of 10/20/27/36/52 (~5% ahead of 20).
+ROLLOUT_ENVS = {True: 52, False: 27}
 
 _PACKAGES = ("rewardpipe", "torch", "torchrl", "tensordict", "gymnasium", "metaworld", "mujoco", "numpy")
 
@@ -370,7 +371,7 @@ def collect_episodes(
             collector.shutdown(close_env=False)
             _store(root, metadata, [shard], batch, bar)
         env.close()
-    for group in _pack(todo if num_workers == 1 else [], ROLLOUT_ENVS):
+    for group in _pack(todo if num_workers == 1 else [], ROLLOUT_ENVS[_rows_share_a_model(goal_index)]):
         pool = _env_pool(task, max_episode_steps, goal_index)
         rollout = pool.rollout(sum(shard["episodes"] for shard in group), seed)
         policies = [
