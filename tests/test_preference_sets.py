@@ -8,6 +8,7 @@ import sys
 import pytest
 import torch
 
+import pipeline.data.collect as collect_module
 import pipeline.data.preference_sets as sets_module
 from pipeline.cli import main
 from pipeline.data import DatasetError, load_episodes
@@ -51,6 +52,7 @@ def _assert_same_set(root, other):
 def test_layout_counts_labels_and_discount(reference):
     root, summary = reference
     assert summary.shards_total == summary.shards_built == 6 and summary.repaired == []
+    assert collect_module._pool is None  # an inline build closes its pooled envs when it ends
     assert summary.episodes_built == 2 * 3 + 2 * 3 + 2 * 1
     assert read_recipe(root) == RECIPE
     episodes = _episodes(root)

@@ -53,7 +53,7 @@ from pipeline.io import write_json_atomic
 from pipeline.envs import MAX_EPISODE_STEPS, BatchedMetaWorldEnv, check_task, goal_variations, make_batched_env, make_gym_env
 from pipeline.experts import POLICY_LABELS, BehaviourMix, make_behaviour_policy
 
-__all__ = ["ROLLOUT_ENVS", "collect_episodes", "shard_plan", "shard_seed"]
+__all__ = ["ROLLOUT_ENVS", "collect_episodes", "release_env_pool", "shard_plan", "shard_seed"]
 
 #: The most episodes stepped side by side in one rollout (whole shards, at least one shard), keyed by
 #: whether the rows share one MuJoCo model (:func:`_rows_share_a_model`). Each rollout pays TorchRL's
@@ -304,6 +304,14 @@ def _env_pool(task: str, max_episode_steps: int, goal_index: int | None) -> _Env
             _pool.close()
         _pool = _EnvPool(*key)
     return _pool
+
+
+def release_env_pool() -> None:
+    """Close this process's pooled envs: a build run in this process calls it when it ends (workers keep theirs)."""
+    global _pool
+    if _pool is not None:
+        _pool.close()
+        _pool = None
 
 
 def _store(root: Path, metadata: dict, shards: list[dict], batch: TensorDict, bar) -> None:

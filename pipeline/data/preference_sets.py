@@ -54,7 +54,7 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
-from pipeline.data.collect import collect_episodes, shard_plan
+from pipeline.data.collect import collect_episodes, release_env_pool, shard_plan
 from pipeline.data.episodes import DatasetError, load_episodes
 from pipeline.envs import MAX_EPISODE_STEPS, NUM_GOALS, check_task
 from pipeline.io import write_json_atomic
@@ -298,11 +298,14 @@ def _collect_in_worker(shard: GoalShard) -> dict:
 
 
 def _run_inline(shards: Sequence[GoalShard]) -> Iterator[tuple[GoalShard, dict | BaseException]]:
-    for shard in shards:
-        try:
-            yield shard, collect_goal_shard(shard)
-        except Exception as error:  # one bad shard must not stop the others
-            yield shard, error
+    try:
+        for shard in shards:
+            try:
+                yield shard, collect_goal_shard(shard)
+            except Exception as error:  # one bad shard must not stop the others
+                yield shard, error
+    finally:
+        release_env_pool()
 
 
 def _run_processes(shards: Sequence[GoalShard], num_workers: int) -> Iterator[tuple[GoalShard, dict | BaseException]]:
