@@ -255,7 +255,7 @@ def _rows_share_a_model(goal_index: int | None) -> bool:
     ``site_pos``); with one goal variation they are the same numbers for every row (``set_task``
     freezes the random vector), and a rollout resets all its rows before stepping any. Sharing
     gives the same data (test) in ~4% less time per goal shard of seed 003: no ~20 MB model copied
-    per env, and rows stepped in turn read one model instead of 27. Random goals differ per row.
+    per env, and rows stepped in turn read one model instead of one each. Random goals differ per row.
     """
     return goal_index is not None
 
