@@ -15,7 +15,7 @@ On shared cores ``--clock cpu`` times the CPU seconds of this process and its po
 
 Target: the builder >= 0.9x the naive loop's episodes/s, per worker. The last line is one JSON
 object, with an estimate of the full set's wall time and size from the measured rates and
-bytes per episode.
+bytes per episode (of ``--task``; other tasks step slower: README gives the measured build).
 """
 from __future__ import annotations
 
@@ -159,7 +159,7 @@ def main() -> None:
     summary[f"full_set_hours_{most}w"] = round(full_episodes / summary[f"builder_eps_{most}w"] / 3600, 2)
     summary["full_set_gib"] = round(full_episodes * summary["builder_bytes_per_episode"] / 2**30, 2)
     summary["target_builder_ge_0.9x_naive"] = all(ratio >= 0.9 for ratio in ratios)
-    print(f"full set: {full_episodes} episodes, ~{summary[f'full_set_hours_{most}w']} h with {most} worker(s), "
+    print(f"full set: {full_episodes} episodes, ~{summary[f'full_set_hours_{most}w']} h with {most} worker(s) at {args.task}'s rate, "
           f"~{summary['full_set_gib']} GiB on disk")
     print(json.dumps(summary))
 
