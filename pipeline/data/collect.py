@@ -274,9 +274,13 @@ class _EnvPool:
         with _compiled_once(self._compiled, share=False):
             return goal_variations(self.key[0], seed)
 
-    def rollout(self, rows: int, seed: int) -> _BatchedRollout:
+    def run(self, rows: int, seed: int, goal_index: int | None, policies: list, row_seeds: list[int]) -> TensorDict:
+        """:meth:`_BatchedRollout.run` on ``rows`` envs of the pool, with the goal variations of ``seed``."""
+        goals = self.goal_variations(seed)  # first: building an env below then finds MT1 cached, not built on a shared model
+        return self._rollout(rows, seed).run(goals, goal_index, policies, row_seeds)
+
+    def _rollout(self, rows: int, seed: int) -> _BatchedRollout:
         """``rows`` envs; new ones are built with the goal variations of ``seed``, the ones its rollout sets (cached)."""
-        self.goal_variations(seed)  # cached here, so that building an env below does not build MT1 on the shared model
         with _compiled_once(self._compiled, share=self.key[2]):
             while len(self.gym_envs) < rows:  # not reset here: every rollout resets its rows with their seeds
                 self.gym_envs.append(_PooledEnv(make_gym_env(self.key[0], seed, goal_index=0, max_episode_steps=self.key[1],
@@ -380,15 +384,14 @@ def collect_episodes(
             _store(root, metadata, [shard], batch, bar)
         env.close()
     for group in _pack(todo if num_workers == 1 else [], ROLLOUT_ENVS[_rows_share_a_model(goal_index)]):
-        pool = _env_pool(task, max_episode_steps, goal_index)
-        rollout = pool.rollout(sum(shard["episodes"] for shard in group), seed)
         policies = [
             (make_behaviour_policy(shard["policy"], task, shard_seed(seed, int(shard["name"])), action_noise_std, epsilon),
              shard["episodes"], num_envs)
             for shard in group
         ]
         seeds = [shard_seed(seed, int(shard["name"])) + row for shard in group for row in range(shard["episodes"])]
-        batch = rollout.run(pool.goal_variations(seed), goal_index, policies, seeds)
+        pool = _env_pool(task, max_episode_steps, goal_index)
+        batch = pool.run(sum(shard["episodes"] for shard in group), seed, goal_index, policies, seeds)
         _store(root, metadata, group, batch, bar)
     bar.close()
     metadata["complete"] = True
