@@ -1,0 +1,225 @@
+"""A plain single-file PyTorch SAC on a Meta-World task: the baseline that rewardpipe's SAC is compared with.
+
+CleanRL's ``sac_continuous_action`` written here as one loop (no TorchRL): two Q networks
+and their Polyak targets, a tanh-squashed Gaussian actor, a learned temperature, a tensor
+replay buffer. Its hyperparameters are those of ``configs/train_sac.yaml`` (the defaults
+below say so key by key), and it steps the same gymnasium envs (``pipeline.envs.make_gym_env``:
+Meta-World, a random goal variation per reset, truncation at 500 steps), so a difference
+in learning comes from the learner. Truncation is not termination: every TD target bootstraps.
+
+It logs as ``rewardpipe train`` does (``run_dir/config.yaml`` and
+``logs/scalars/{train,eval}/<metric>.csv`` with ``frames,value`` rows), so ``rewardpipe plot``
+compares the two:
+
+    python benchmarks/plain_sac.py --task door-close-v3 --total-frames 30000 --seed 1 --run-dir runs/plain-sac/door-close-v3/seed1
+
+The last line is one JSON object: the run's final training and evaluation success, and frames/s.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+from torch import nn
+
+from pipeline.envs import make_gym_env
+
+EVAL_SEED_OFFSET = 10_000  # as rewardpipe's: evaluation envs draw other goals than the training envs
+
+
+def mlp(sizes: list[int]) -> nn.Sequential:
+    layers = []
+    for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+        layers += [nn.Linear(fan_in, fan_out), nn.ReLU()]
+    return nn.Sequential(*layers[:-1])
+
+
+class Actor(nn.Module):
+    """A tanh-squashed Gaussian; the scale is a biased softplus of the net's second half, as TorchRL's SAC actor."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: list[int]):
+        super().__init__()
+        self.net = mlp([obs_dim, *hidden, 2 * act_dim])
+        self.scale_bias = float(np.log(np.expm1(1.0)))  # softplus(0 + bias) = 1
+
+    def forward(self, obs: torch.Tensor, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        loc, raw_scale = self.net(obs).chunk(2, -1)
+        if deterministic:
+            return torch.tanh(loc), torch.zeros(obs.shape[0], 1)
+        scale = nn.functional.softplus(raw_scale + self.scale_bias).clamp_min(1e-4)
+        u = loc + scale * torch.randn_like(loc)
+        action = torch.tanh(u)
+        normal_log_prob = (-0.5 * ((u - loc) / scale) ** 2 - scale.log() - 0.5 * np.log(2 * np.pi)).sum(-1, keepdim=True)
+        # log |d tanh(u) / du| = 2 (log 2 - u - softplus(-2u)): stable where 1 - tanh^2 underflows
+        log_det = (2 * (np.log(2.0) - u - nn.functional.softplus(-2 * u))).sum(-1, keepdim=True)
+        return action, normal_log_prob - log_det
+
+
+def evaluate(actor: Actor, envs: list) -> tuple[float, float]:
+    """One deterministic episode per env, each on the next goal variation its seed draws: (success rate, mean return)."""
+    successes, returns = [], []
+    for env in envs:
+        obs, _ = env.reset()
+        done, episode_return, success = False, 0.0, 0.0
+        while not done:
+            with torch.no_grad():
+                action, _ = actor(torch.as_tensor(obs, dtype=torch.float32)[None], deterministic=True)
+            obs, reward, terminated, truncated, info = env.step(action[0].numpy())
+            episode_return += reward
+            success = max(success, float(info["success"]))
+            done = terminated or truncated
+        successes.append(success)
+        returns.append(episode_return)
+    return float(np.mean(successes)), float(np.mean(returns))
+
+
+class ScalarLog:
+    """``frames,value`` rows under ``run_dir/logs/scalars``, the layout of rewardpipe's CSV logger."""
+
+    def __init__(self, run_dir: Path):
+        self.root = run_dir / "logs" / "scalars"
+
+    def __call__(self, name: str, frames: int, value: float) -> None:
+        path = self.root / f"{name}.csv"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("a") as file:
+            file.write(f"{frames},{value}\n")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    # ---- every hyperparameter, with configs/train_sac.yaml's key
+    parser.add_argument("--task", default="door-close-v3")                            # env.task
+    parser.add_argument("--seed", type=int, default=1)                                # seed
+    parser.add_argument("--num-envs", type=int, default=4)                            # env.num_envs
+    parser.add_argument("--frames-per-batch", type=int, default=200)                  # collector.frames_per_batch
+    parser.add_argument("--total-frames", type=int, default=30_000)                   # collector.total_frames
+    parser.add_argument("--init-random-frames", type=int, default=2000)               # collector.init_random_frames
+    parser.add_argument("--buffer-size", type=int, default=100_000)                   # buffer.capacity
+    parser.add_argument("--batch-size", type=int, default=256)                        # buffer.batch_size
+    parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256])          # model.hidden_sizes
+    parser.add_argument("--gamma", type=float, default=0.99)                          # loss.gamma
+    parser.add_argument("--alpha-init", type=float, default=0.1)                      # loss.alpha_init
+    parser.add_argument("--lr", type=float, default=3e-4)                             # optim.lr
+    parser.add_argument("--tau", type=float, default=0.005)                           # optim.tau
+    parser.add_argument("--utd-ratio", type=float, default=0.5)                       # optim.utd_ratio
+    parser.add_argument("--eval-every", type=int, default=2500)                       # eval.every_frames
+    parser.add_argument("--eval-episodes", type=int, default=4)                       # eval.num_episodes
+    parser.add_argument("--run-dir", type=Path, required=True)
+    args = parser.parse_args()
+    if args.num_envs < 1 or args.frames_per_batch % args.num_envs:
+        parser.error(f"--frames-per-batch {args.frames_per_batch} must be a multiple of --num-envs {args.num_envs}")
+
+    torch.manual_seed(args.seed)
+    np.random.seed(args.seed)
+    torch.set_num_threads(1)
+    args.run_dir.mkdir(parents=True, exist_ok=True)
+    if (args.run_dir / "logs").exists():
+        parser.error(f"--run-dir {args.run_dir} holds a run already (this loop does not resume)")
+    config = {"name": "plain-sac", "seed": args.seed, "env": {"task": args.task}} | {
+        key: (str(value) if isinstance(value, Path) else value) for key, value in vars(args).items()}
+    (args.run_dir / "config.yaml").write_text(yaml.safe_dump(config))
+    log = ScalarLog(args.run_dir)
+
+    envs = [make_gym_env(args.task, args.seed) for _ in range(args.num_envs)]
+    eval_envs = [make_gym_env(args.task, args.seed + EVAL_SEED_OFFSET) for _ in range(args.eval_episodes)]
+    for i, env in enumerate(eval_envs):  # row i draws its goals from seed + i, as rewardpipe's batched envs
+        env.reset(seed=args.seed + EVAL_SEED_OFFSET + i)
+    obs_dim, act_dim = envs[0].observation_space.shape[0], envs[0].action_space.shape[0]
+    actor = Actor(obs_dim, act_dim, args.hidden)
+    q1, q2 = mlp([obs_dim + act_dim, *args.hidden, 1]), mlp([obs_dim + act_dim, *args.hidden, 1])
+    q1_target, q2_target = mlp([obs_dim + act_dim, *args.hidden, 1]), mlp([obs_dim + act_dim, *args.hidden, 1])
+    q1_target.load_state_dict(q1.state_dict())
+    q2_target.load_state_dict(q2.state_dict())
+    log_alpha = torch.tensor([np.log(args.alpha_init)], dtype=torch.float32, requires_grad=True)
+    target_entropy = -float(act_dim)
+    q_optim = torch.optim.Adam([*q1.parameters(), *q2.parameters()], lr=args.lr)
+    actor_optim = torch.optim.Adam(actor.parameters(), lr=args.lr)
+    alpha_optim = torch.optim.Adam([log_alpha], lr=args.lr)
+
+    buffer = {name: torch.zeros(args.buffer_size, size) for name, size in
+              (("obs", obs_dim), ("action", act_dim), ("reward", 1), ("next_obs", obs_dim))}
+    stored, cursor = 0, 0
+
+    def update() -> None:
+        index = torch.randint(stored, (args.batch_size,))
+        o, a, r, o2 = (buffer[name][index] for name in ("obs", "action", "reward", "next_obs"))
+        alpha = log_alpha.exp().detach()
+        with torch.no_grad():  # Meta-World never terminates: always bootstrap
+            a2, logp2 = actor(o2)
+            oa2 = torch.cat([o2, a2], -1)
+            target = r + args.gamma * (torch.min(q1_target(oa2), q2_target(oa2)) - alpha * logp2)
+        oa = torch.cat([o, a], -1)
+        q_loss = (q1(oa) - target).pow(2).mean() + (q2(oa) - target).pow(2).mean()
+        q_optim.zero_grad()
+        q_loss.backward()
+        q_optim.step()
+        pi, logp = actor(o)
+        opi = torch.cat([o, pi], -1)
+        actor_loss = (alpha * logp - torch.min(q1(opi), q2(opi))).mean()
+        actor_optim.zero_grad()
+        actor_loss.backward()
+        actor_optim.step()
+        alpha_loss = (-log_alpha.exp() * (logp.detach() + target_entropy)).mean()
+        alpha_optim.zero_grad()
+        alpha_loss.backward()
+        alpha_optim.step()
+        with torch.no_grad():
+            for net, target_net in ((q1, q1_target), (q2, q2_target)):
+                for p, tp in zip(net.parameters(), target_net.parameters()):
+                    tp.lerp_(p, args.tau)
+
+    observations = [env.reset(seed=args.seed + i)[0] for i, env in enumerate(envs)]
+    episode_return, episode_success = np.zeros(args.num_envs), np.zeros(args.num_envs)
+    frames, next_eval, updates_due, start = 0, args.eval_every, 0.0, time.perf_counter()
+    last_success, last_eval = float("nan"), float("nan")
+    while frames < args.total_frames:
+        ended_returns, ended_successes = [], []
+        for _ in range(args.frames_per_batch // args.num_envs):  # one batch: every env steps in turn
+            obs = torch.as_tensor(np.stack(observations), dtype=torch.float32)
+            if frames < args.init_random_frames:
+                actions = torch.rand(args.num_envs, act_dim) * 2 - 1
+            else:
+                with torch.no_grad():
+                    actions, _ = actor(obs)
+            for i, env in enumerate(envs):
+                next_obs, reward, terminated, truncated, info = env.step(actions[i].numpy())
+                buffer["obs"][cursor], buffer["action"][cursor] = obs[i], actions[i]
+                buffer["reward"][cursor], buffer["next_obs"][cursor] = float(reward), torch.as_tensor(next_obs)
+                cursor, stored = (cursor + 1) % args.buffer_size, min(stored + 1, args.buffer_size)
+                episode_return[i] += reward
+                episode_success[i] = max(episode_success[i], float(info["success"]))
+                if terminated or truncated:
+                    ended_returns.append(episode_return[i])
+                    ended_successes.append(episode_success[i])
+                    episode_return[i], episode_success[i] = 0.0, 0.0
+                    next_obs, _ = env.reset()
+                observations[i] = next_obs
+            frames += args.num_envs
+        if ended_returns:
+            last_success = float(np.mean(ended_successes))
+            log("train/episode_return", frames, float(np.mean(ended_returns)))
+            log("train/episode_success", frames, last_success)
+        if frames >= args.init_random_frames:  # then utd_ratio updates per collected frame, after each batch
+            updates_due += args.utd_ratio * args.frames_per_batch
+            while updates_due >= 1:
+                update()
+                updates_due -= 1
+        if args.eval_every and frames >= next_eval:
+            next_eval = (frames // args.eval_every + 1) * args.eval_every
+            last_eval, eval_return = evaluate(actor, eval_envs)
+            log("eval/success_rate", frames, last_eval)
+            log("eval/return", frames, eval_return)
+            print(f"frames {frames}: train success {last_success:.2f}, eval success {last_eval:.2f}, "
+                  f"eval return {eval_return:.0f}, {frames / (time.perf_counter() - start):.0f} frames/s", flush=True)
+    print(json.dumps({"task": args.task, "seed": args.seed, "frames": frames, "train_success": last_success,
+                      "eval_success": last_eval, "frames_per_s": round(frames / (time.perf_counter() - start), 1)}))
+
+
+if __name__ == "__main__":
+    main()
