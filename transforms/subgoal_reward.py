@@ -13,7 +13,7 @@ from pipeline.planners.base import Planner
 
 __all__ = ["SubgoalReward"]
 
-DISTANCES = ("cosine", "mse")
+DISTANCES = ("cosine", "mse", "progress")
 MODES = ("add", "replace", "potential")
 WEIGHTINGS = ("uniform", "discounted")
 MSE_SIGNS = ("negative", "report")
@@ -54,6 +54,14 @@ class SubgoalReward(Transform):
     ``sim`` = cosine similarity, or ``-MSE`` (``mse_sign="report"``: the report's ``+MSE``,
     which rewards moving *away* from the subgoal). ``w_j`` is ``1/k`` (``uniform``) or
     ``γ_w^j`` normalised to sum 1 (``discounted``).
+
+    ``distance="progress"`` measures something else: ``Φ_{t+1}`` is how far along the demos
+    ``s_{t+1}`` is, the planner's :meth:`~pipeline.planners.Retrieval.progress` (the fraction
+    of its demo's path travelled by the nearest demonstrated moments, in ``[0, 1]``), with no
+    subgoal compared. It needs a planner with ``progress`` and ``H = 1``; ``normalize`` and
+    ``dims`` do not apply (the planner searches its own normalised space). With ``potential``
+    it pays ``coef`` in all for going from a demo's start to its end (Ng et al.'s shaping:
+    the optimal policies stay those of the env's reward).
 
     The reward written to ``("next", reward_key)`` is, with ``r`` the env's reward:
 
@@ -164,6 +172,9 @@ class SubgoalReward(Transform):
                 raise ValueError(f"{name} must be in (0, 1], got {value}")
         if not torch.isfinite(torch.tensor(float(coef))):
             raise ValueError(f"coef must be a finite number, got {coef}")
+        if distance == "progress" and not (callable(getattr(planner, "progress", None)) and planner.history_length == 1):
+            raise ValueError(f"distance 'progress' needs a planner with progress() and history_length 1 (e.g. Retrieval), "
+                             f"got {type(planner).__name__} with history_length {planner.history_length}")
         in_keys = [observation_key, reward_key] + ([step_key] if planner.uses_step else [])
         super().__init__(in_keys=in_keys, out_keys=[reward_key, env_reward_key, similarity_key, history_key])
         self.planner = planner
@@ -198,6 +209,12 @@ class SubgoalReward(Transform):
             return per_subgoal
         return (per_subgoal * self.subgoal_weights).sum(-1, keepdim=True)
 
+    def potential(self, next_states: torch.Tensor, history: torch.Tensor, step: torch.Tensor | None) -> torch.Tensor:
+        """``[*B, 1]`` ``Φ_{t+1}`` of ``[*B, D]`` next states whose ``[*B, H, D]`` history ends at ``s_t``."""
+        if self.distance == "progress":
+            return self.planner.progress(next_states.unsqueeze(-2))
+        return self.similarity(next_states, self.subgoals(history, step))
+
     @torch.no_grad()
     def subgoals(self, history: torch.Tensor, step: torch.Tensor | None = None) -> torch.Tensor:
         """The first ``num_subgoals`` planner predictions after each ``[*B, H, D]`` history."""
@@ -225,7 +242,7 @@ class SubgoalReward(Transform):
             raise KeyError(f"{self.history_key!r} is missing from the step's input; step from env.reset()'s output")
         observation = next_tensordict.get(self.observation_key)
         step = tensordict.get(self.step_key) if self.planner.uses_step else None
-        similarity = self.similarity(observation, self.subgoals(history, step))
+        similarity = self.potential(observation, history, step)
         previous = tensordict.get(self.similarity_key) if self.mode == "potential" else None
         env_reward = next_tensordict.get(self.reward_key)
         reward = self._shaped_reward(env_reward, similarity, previous, next_tensordict.get(_TERMINATED_KEY, None))
@@ -278,7 +295,7 @@ class SubgoalReward(Transform):
         history = observation.gather(-2, index).unflatten(-2, window.shape[-2:])
         step = tensordict.get(self.step_key) if self.planner.uses_step else None
 
-        similarity = self.similarity(tensordict.get(("next", self.observation_key)), self.subgoals(history, step))
+        similarity = self.potential(tensordict.get(("next", self.observation_key)), history, step)
         previous = torch.cat([torch.zeros_like(similarity[..., :1, :]), similarity[..., :-1, :]], dim=-2)
         previous = previous.masked_fill(starts[..., None], 0.0)
         env_reward = tensordict.get(("next", self.env_reward_key), None)

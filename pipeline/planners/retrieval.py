@@ -46,7 +46,15 @@ class Retrieval(DemoPlanner):
             )
         self.num_neighbours = num_neighbours
 
-    def _predict(self, history: torch.Tensor, step: torch.Tensor | None) -> torch.Tensor:
+    def _refresh_search_cache(self) -> None:
+        super()._refresh_search_cache()
+        normalized = self.normalize(self.demos)[..., self._search_dims]
+        length = torch.cat([normalized.new_zeros(self.num_demos, 1),
+                            normalized.diff(dim=1).norm(dim=-1).cumsum(1)], dim=1)  # [N, T]
+        self.register_buffer("_path_fraction", length / length[:, -1:].clamp_min(1e-12), persistent=False)
+
+    def _nearest(self, history: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``[B, num_neighbours]`` demo and time indices of the moments nearest each ``[B, H, D]`` history."""
         distances = self._window_distances(history).flatten(1).detach().cpu().numpy()
         # k passes of numpy's argmin (nearest first, ties to the earlier demo state): ~7 us each
         # on [16, 5010], against ~150 us for torch.topk at k = 5 (CPU), on every env step.
@@ -55,8 +63,27 @@ class Retrieval(DemoPlanner):
             nearest[:, rank] = distances.argmin(-1)
             distances[rows, nearest[:, rank]] = np.inf
         nearest = torch.from_numpy(nearest).to(history.device)
-        demo, time = nearest // self.demo_length, nearest % self.demo_length
-        return self._successor_states(demo, time).mean(1)
+        return nearest // self.demo_length, nearest % self.demo_length
+
+    def _predict(self, history: torch.Tensor, step: torch.Tensor | None) -> torch.Tensor:
+        return self._successor_states(*self._nearest(history)).mean(1)
+
+    @torch.no_grad()
+    def progress(self, history: torch.Tensor) -> torch.Tensor:
+        """``[*B, 1]`` in ``[0, 1]``: how far along the demos the moments nearest each ``[*B, H, D]`` history are.
+
+        The mean, over the ``num_neighbours`` nearest moments, of the fraction of its demo's
+        path travelled by then (searched :attr:`search_rows` histories at a time).
+
+        Examples:
+            >>> demos = torch.tensor([[[0.0], [1.0], [3.0], [3.0]]])  # moves 1, then 2, then holds
+            >>> Retrieval(demos, num_neighbours=1).progress(torch.tensor([[[0.9]], [[2.9]]]))
+            tensor([[0.3333],
+                    [1.0000]])
+        """
+        flat = history.reshape(-1, self.history_length, self.state_dim)
+        pieces = [self._path_fraction[self._nearest(part)].mean(1) for part in flat.split(self.search_rows)]
+        return torch.cat(pieces).reshape(*history.shape[:-2], 1)
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, num_neighbours={self.num_neighbours}"

@@ -155,6 +155,9 @@ class EpisodeStats(_StatelessHook):
             ``train/<task>/episode_success``, a row's task read from the id ending its
             observation (:class:`~transforms.TaskOneHot`). Defaults to ``None`` (one task).
         observation_key (NestedKey, optional): where that id is. Defaults to ``"observation"``.
+        shaped_key (NestedKey, optional): a per-step reward whose episode sums are also logged, as
+            ``train/shaped_return``: what the agent was trained on (env reward plus a subgoal term,
+            before return scaling), beside the env's return. Defaults to ``None`` (not logged).
 
     Examples:
         >>> import torch
@@ -177,17 +180,20 @@ class EpisodeStats(_StatelessHook):
         done_key: NestedKey = ("next", "done"),
         task_names: Sequence[str] | None = None,
         observation_key: NestedKey = "observation",
+        shaped_key: NestedKey | None = None,
     ):
         self.return_key, self.success_key, self.done_key = return_key, success_key, done_key
         self.task_names, self.observation_key = None if task_names is None else list(task_names), observation_key
-        self._running: torch.Tensor | None = None
+        self.shaped_key = shaped_key
+        self._running: torch.Tensor | None = None  # each env's unfinished episode: max success so far
+        self._running_shaped: torch.Tensor | None = None  # and its shaped return so far
 
     def __call__(self, batch: TensorDictBase) -> dict[str, float] | None:
         steps = batch.shape[-1]
         done = batch.get(self.done_key).reshape(-1, steps)
         success = batch.get(self.success_key).reshape(-1, steps).float()
         if self._running is None or self._running.shape[0] != done.shape[0]:
-            self._running = torch.zeros(done.shape[0])
+            self._running, self._running_shaped = torch.zeros(done.shape[0]), torch.zeros(done.shape[0])
         # Number the episodes of each env within the batch (0 = the one running since an
         # earlier batch), take the max success of each, then keep the finished ones.
         episode = done.long().cumsum(-1) - done.long()
@@ -195,6 +201,11 @@ class EpisodeStats(_StatelessHook):
         maxima[:, 0] = torch.maximum(maxima[:, 0], self._running)
         ended = done.sum(-1, keepdim=True)
         self._running = maxima.gather(1, ended).squeeze(1)
+        if self.shaped_key is not None:
+            shaped = batch.get(self.shaped_key).reshape(-1, steps).float()
+            sums = torch.zeros(done.shape[0], steps + 1).scatter_add(1, episode, shaped)
+            sums[:, 0] += self._running_shaped
+            self._running_shaped = sums.gather(1, ended).squeeze(1)
         if not done.any():
             return None
         finished = torch.arange(steps + 1) < ended
@@ -203,6 +214,7 @@ class EpisodeStats(_StatelessHook):
             "train/episode_return": returns.float().mean().item(),
             "train/episode_success": maxima[finished].mean().item(),
             "train/episodes": int(finished.sum()),
+            **({"train/shaped_return": sums[finished].mean().item()} if self.shaped_key is not None else {}),
             "log_pbar": True,  # also on the Trainer's progress bar
         }
         if self.task_names is not None:  # rows in the same order as the masks pick episodes

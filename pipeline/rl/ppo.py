@@ -46,7 +46,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.checkpoint import Checkpoint, CheckpointRotation
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
-from torchrl.envs import ClipTransform, Compose, TransformedEnv
+from torchrl.envs import ClipTransform, Compose, RenameTransform, TransformedEnv
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 from torchrl.record import PixelRenderTransform, VideoRecorder
@@ -70,6 +70,7 @@ from transforms import TaskOneHot
 
 __all__ = ["run_tasks", "make_ppo_env", "make_ppo_reward", "estimate_advantages", "loss_inputs", "make_ppo_trainer", "train_ppo"]
 
+SHAPED_REWARD_KEY = ("next", "shaped_reward")  # a subgoal run's reward before return scaling
 EVAL_SEED_OFFSET = 10_000  # evaluation envs draw other goals than the training envs
 RESUMABLE_KEYS = {"progress", "collector.total_frames"}  # may change when a run resumes
 
@@ -117,6 +118,8 @@ def make_ppo_reward(cfg, env: TransformedEnv) -> tuple[Compose | None, ReturnSca
     if reward is not None:
         reward.check_observation_spec(env.observation_spec)
         parts.append(CollectedBatches(reward, context=reward.planner.history_length))
+        # what the agent is trained on, before scaling: EpisodeStats logs its episode sums (train/shaped_return)
+        parts.append(RenameTransform(in_keys=[("next", "reward")], out_keys=[SHAPED_REWARD_KEY], create_copy=True))
     if cfg.env.normalize_rewards:
         scaling = ReturnScaling(gamma=cfg.loss.gamma)
         parts += [scaling, ClipTransform(in_keys=[("next", "reward")], low=-cfg.env.clip, high=cfg.env.clip)]
@@ -236,7 +239,8 @@ def make_ppo_trainer(cfg) -> Trainer:
         trainer.register_module("return_scaling", return_scaling)  # its running return statistics
     tasks = run_tasks(cfg.env)
     task_names = None if isinstance(tasks, str) else tasks
-    EpisodeStats(task_names=task_names).register(trainer)
+    shaped_key = SHAPED_REWARD_KEY if cfg.reward.kind != "env" else None
+    EpisodeStats(task_names=task_names, shaped_key=shaped_key).register(trainer)
     OptimizationStats().register(trainer)
     if cfg.optim.anneal_lr:
         schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda batch: 1 - batch / num_batches)
