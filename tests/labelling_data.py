@@ -1,11 +1,13 @@
 """A tiny preference set and query table shared by the labelling tests (rendered at 32x32, one frame a clip)."""
 import json
 import urllib.error
+import urllib.parse
 import urllib.request
 
 import torch
 
 from pipeline.data.preference_sets import PreferenceSetRecipe, build_preference_set, load_task_episodes
+from pipeline.labelling.server import TOKEN_HEADER
 from pipeline.preferences import QueryTable, sample_pairs
 
 TASK, STEPS, K = "drawer-open-v3", 12, 4
@@ -33,9 +35,17 @@ def adapt_overrides(root) -> list[str]:
 
 
 def request(url, body=None, content_type="application/json", headers=None):
-    """``(status, body)`` of a GET (``body=None``) or a POST of ``body`` (bytes, or JSON-encoded)."""
+    """``(status, body)`` of a GET (``body=None``) or a POST of ``body`` (bytes, or JSON-encoded).
+
+    A POST carries the server's token as the page does (read from ``/api/state``); ``headers``
+    add or replace headers, and one given as None is not sent.
+    """
     data = body if body is None or isinstance(body, bytes) else json.dumps(body).encode()
-    req = urllib.request.Request(url, data=data, headers={"Content-Type": content_type, **(headers or {})})
+    sent = {"Content-Type": content_type}
+    if body is not None:
+        sent[TOKEN_HEADER] = json.loads(request(urllib.parse.urljoin(url, "/api/state"))[1])["token"]
+    sent = {key: value for key, value in {**sent, **(headers or {})}.items() if value is not None}
+    req = urllib.request.Request(url, data=data, headers=sent)
     try:
         with urllib.request.urlopen(req, timeout=60) as response:
             return response.status, response.read()

@@ -43,8 +43,12 @@ def test_a_recorded_state_renders_the_frame_the_env_showed_at_that_step():
     env.close()
     frames, states = np.stack(frames).astype(int), np.stack(states).astype(np.float32)  # float32, as the buffer stores
     renderer = StateRenderer(TASK, TINY)
+    stop = threading.Event()
     try:
-        rendered = renderer.render_states(states).astype(int)
+        rendered = renderer.render_states(states, stop).astype(int)
+        stop.set()  # the labelling server is stopping: the next frame is not rendered
+        with pytest.raises(InterruptedError, match="rendering stopped: the labelling server is stopping"):
+            renderer.render_states(states, stop)
     finally:
         renderer.close()
     assert rendered.shape == (13, 32, 32, 3)
@@ -70,7 +74,7 @@ def test_state_recording_is_off_by_default_and_the_state_is_that_of_the_observat
 class FixedRenderer:
     settings = RenderSettings(width=16, height=16, frame_stride=K)
 
-    def render_segment(self, episode_index, start, length):
+    def render_segment(self, episode_index, start, length, stop=None):
         return np.full((1, 16, 16, 3), episode_index, dtype=np.uint8)
 
 

@@ -2,8 +2,13 @@
 labeler, replayed clips, and the person's two commands (rewardpipe label, then rewardpipe adapt labels=...)."""
 import io
 import json
+import os
 import queue
 import re
+import signal
+import socket
+import subprocess
+import sys
 import threading
 import time
 
@@ -14,7 +19,9 @@ from PIL import Image
 from pipeline.cli import main
 from pipeline.config import LabelConfig
 from pipeline.labelling import AnswerLog, HumanLabeler, LabelServer, RenderSettings, ReplayRenderer, Session, read_answers, show_sides
+from pipeline.labelling.clips import check_stop
 from pipeline.labelling.serve import serve_table
+from pipeline.labelling.server import TOKEN_HEADER
 from pipeline.preferences import QueryTable, make_teacher
 from tests.labelling_data import K, RENDER, TASK, adapt_overrides, build_set, query_table, request
 
@@ -85,6 +92,130 @@ def test_bad_requests_are_refused_with_a_reason_and_nothing_written(served, path
     got, response = request(server.url + path, body, content_type)
     assert got == status and json.loads(response)["error"].startswith(reason)
     assert server.log.path.read_bytes() == b""
+
+
+ANSWER = {"session": "batch", "query_id": 10, "label": "left"}
+
+
+@pytest.mark.parametrize("path, body, headers, status, reason", [
+    ("api/answer", ANSWER, {"Host": "evil.example:{port}"}, 403, "Host evil.example:{port} is not 127.0.0.1:{port} or localhost:{port}"),
+    ("api/state", None, {"Host": "evil.example"}, 403, "Host evil.example is not 127.0.0.1:{port} or localhost:{port}"),
+    ("api/answer", ANSWER, {"Origin": "http://evil.example"}, 403, "Origin 'http://evil.example' is not http://127.0.0.1:{port}"),
+    ("api/answer", ANSWER, {"Origin": "null"}, 403, "Origin 'null' is not http://127.0.0.1:{port}"),
+    ("api/answer", ANSWER, {TOKEN_HEADER: None}, 403, f"a POST needs this run's {TOKEN_HEADER} header"),
+    ("api/answer", ANSWER, {TOKEN_HEADER: "guessed"}, 403, f"wrong {TOKEN_HEADER}: the page is of an earlier run"),
+    ("static/app%00.js", None, {}, 400, "a file name holds no NUL byte, got 'app\\x00.js'"),
+    ("static/" + "a" * 300, None, {}, 404, "no static file 'aaa"),
+    ("api/clip?session=batch&query_id=%C2%B2&side=left", None, {}, 400, "side must be left or right and query_id an integer, got 'left' and '²'"),
+    ("api/clip?session=batch&query_id=" + "9" * 5000 + "&side=left", None, {}, 400, "side must be left or right and query_id an integer"),
+    ("api/answer", ANSWER, {"Content-Length": "²"}, 400, "Content-Length must be a number of bytes, got '²'"),
+])
+def test_other_hosts_origins_tokens_and_odd_requests_are_refused_in_one_line(served, path, body, headers, status, reason):
+    server, _ = served
+    port = server.url.rstrip("/").rsplit(":", 1)[1]
+    headers = {key: value and value.format(port=port) for key, value in headers.items()}
+    got, response = request(server.url + path, body, headers=headers)
+    assert got == status and response.count(b"\n") == 0 and json.loads(response)["error"].startswith(reason.format(port=port))
+    assert server.log.path.read_bytes() == b""
+
+
+def test_the_page_on_localhost_answers_with_the_token_of_its_state(served):
+    server, _ = served
+    port = server.url.rstrip("/").rsplit(":", 1)[1]
+    status, body = request(server.url + "api/state", headers={"Host": f"localhost:{port}"})
+    assert status == 200 and json.loads(body)["token"] == server.token and len(server.token) >= 32
+    page = {"Host": f"LocalHost:{port}", "Origin": f"http://localhost:{port}"}
+    assert request(server.url + "api/answer", ANSWER, headers=page)[0] == 200
+    assert len(read_answers(server.log.path)) == 1
+
+
+@pytest.mark.parametrize("method, path, body", [("state", "api/state", None), ("answer", "api/answer", ANSWER)])
+def test_a_failing_handler_is_a_500_in_one_line_and_the_server_goes_on(served, monkeypatch, method, path, body):
+    server, _ = served
+    token = server.token
+
+    def broken(*args):
+        raise RuntimeError("a bug\nwith a second line")
+
+    monkeypatch.setattr(server, method, broken)
+    status, response = request(server.url + path, body, headers={TOKEN_HEADER: token})
+    assert status == 500 and response == b'{"error": "internal error: RuntimeError: a bug"}'
+    assert server.log.path.read_bytes() == b""
+    monkeypatch.undo()
+    assert request(server.url + "api/answer", ANSWER)[0] == 200
+
+
+class EndlessRenderer:
+    """A clip that renders until the server stops it."""
+
+    settings = RenderSettings(**RENDER)
+
+    def render_segment(self, episode_index, start, length, stop=None):
+        while True:
+            check_stop(stop)
+            time.sleep(0.01)
+
+
+def test_stop_does_not_wait_for_a_render_and_answers_a_clip_asked_for(dataset_root, tmp_path):
+    server = LabelServer(AnswerLog(tmp_path / "answers.jsonl"), port=0, render_ahead=1).start()
+    server.publish(Session("batch", query_table(dataset_root), EndlessRenderer()))  # query 10 renders, endlessly
+    answered = []
+    asking = threading.Thread(target=lambda: answered.append(request(server.url + "api/clip?session=batch&query_id=11&side=left")))
+    asking.start()
+    while ("batch", 11) not in server._clips:  # queued behind query 10
+        time.sleep(0.01)
+    started = time.monotonic()
+    server.stop()
+    assert time.monotonic() - started < 1.0
+    asking.join(10)
+    assert answered == [(503, b'{"error": "query 11 is not rendered: its session was withdrawn or the server is stopping"}')]
+
+
+# `rewardpipe label` whose clip renders again and again until the server stops it
+ENDLESS_RENDER = """
+import sys
+from pipeline.cli import main
+from pipeline.labelling.clips import ReplayRenderer
+
+render = ReplayRenderer.render_segment
+
+def endless(self, episode_index, start, length, stop=None):
+    render(self, episode_index, start, length, stop)
+    print("rendering", flush=True)
+    while True:
+        render(self, episode_index, start, length, stop)
+
+ReplayRenderer.render_segment = endless
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_sigterm_stops_the_label_command_within_a_second_while_a_clip_renders(dataset_root, tmp_path):
+    query_table(dataset_root).save(tmp_path / "q.safetensors")
+    args = ["label", f"queries={tmp_path / 'q.safetensors'}", f"dataset_root={dataset_root}", "port=0",
+            *(f"{key}={value}" for key, value in RENDER.items())]
+    label = subprocess.Popen([sys.executable, "-c", ENDLESS_RENDER, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+    deadline = threading.Timer(30, label.kill)  # a server that does not stop fails the test, not hangs it
+    deadline.start()
+    try:
+        lines = [label.stdout.readline()]
+        while lines[-1] not in ("rendering\n", ""):
+            lines.append(label.stdout.readline())
+        assert lines[-1] == "rendering\n", lines + [label.stderr.read()]
+        port = int(re.search(r"at http://127\.0\.0\.1:(\d+)/", "".join(lines)).group(1))
+        sent = time.monotonic()
+        label.send_signal(signal.SIGTERM)
+        summary = label.stdout.readline()  # printed once the server has stopped
+        stopped_s = time.monotonic() - sent
+        assert summary.startswith("0 of 4 queries answered (0 skipped)") and stopped_s < 1.0
+        with pytest.raises(ConnectionRefusedError):
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+        assert label.wait(10) == 0  # after the interpreter's teardown of torch and MuJoCo (~1 s here)
+    finally:
+        deadline.cancel()
+        label.kill()
+    assert label.stderr.read() == ""
 
 
 def test_a_second_answer_to_a_query_is_refused(served):

@@ -19,13 +19,15 @@ replayed; segments of live rollouts are rendered from their recorded MuJoCo stat
 (:mod:`pipeline.labelling.live`, with this module's :func:`offscreen_env` and :func:`render_frame`).
 
 The renderer owns MuJoCo GL contexts and makes one current for each frame: call it from one
-thread at a time (the labelling server's render worker).
+thread at a time (the labelling server's render worker). A render checks a ``stop`` event
+between frames, so a stopping server does not wait for a long clip (:func:`check_stop`).
 """
 from __future__ import annotations
 
 import functools
 import io
 import os
+import threading
 from dataclasses import dataclass
 
 import metaworld
@@ -37,7 +39,8 @@ from pipeline.data.episodes import read_metadata
 from pipeline.data.preference_sets import goal_shard_path, load_task_episodes
 from pipeline.envs import check_task, make_gym_env
 
-__all__ = ["RenderSettings", "ReplayRenderer", "check_camera", "encode_strip", "offscreen_env", "render_frame"]
+__all__ = ["RenderSettings", "ReplayRenderer", "check_camera", "check_stop", "encode_strip", "offscreen_env",
+           "render_frame"]
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,12 @@ def offscreen_env(task: str, settings: RenderSettings, seed: int = 0, goal: int 
     return env
 
 
+def check_stop(stop: threading.Event | None) -> None:
+    """Raise ``InterruptedError`` once ``stop`` is set (the labelling server is stopping: the clip is not wanted)."""
+    if stop is not None and stop.is_set():
+        raise InterruptedError("rendering stopped: the labelling server is stopping")
+
+
 def render_frame(env) -> np.ndarray:
     """uint8 ``[H, W, 3]``: the env's current frame, top row first (MuJoCo's offscreen buffer is bottom-up)."""
     return np.flipud(env.render())
@@ -128,11 +137,13 @@ class ReplayRenderer:
                 return shard_seed(self._metadata[goal]["seed"], int(shard["name"])) + episode - shard["first_episode"]
         raise ValueError(f"episode {episode} is in no shard of {self.task} goal {goal} in {self.root}")
 
-    def render_segment(self, episode_index: int, start: int, length: int) -> np.ndarray:
+    def render_segment(self, episode_index: int, start: int, length: int,
+                       stop: threading.Event | None = None) -> np.ndarray:
         """uint8 ``[F, H, W, 3]``: every ``frame_stride``-th step of ``length`` steps from ``start``.
 
         Raises ``ValueError`` (one line) for an index outside the data or a replay that
-        departs from the stored observations by more than ``tolerance``.
+        departs from the stored observations by more than ``tolerance``, and
+        ``InterruptedError`` once ``stop`` is set (checked every step).
         """
         num_steps = self.observations.shape[1]
         if not (0 <= episode_index < self.num_episodes and 0 <= start and start + length <= num_steps and length >= 1):
@@ -145,6 +156,7 @@ class ReplayRenderer:
         actions = self.actions[episode_index].numpy()
         frames = []
         for step in range(start + length):
+            check_stop(stop)
             deviation = np.abs(observation - stored[step]).max()
             if deviation > self.tolerance:
                 raise ValueError(f"replay of {self.task} episode {episode_index} departs from the stored observations by "

@@ -14,11 +14,13 @@ thread that renders first (the labelling server's render worker): one thread at 
 """
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 from tensordict import TensorDictBase
 
 from pipeline.envs import MUJOCO_STATE_KEY, set_mujoco_state
-from pipeline.labelling.clips import RenderSettings, offscreen_env, render_frame
+from pipeline.labelling.clips import RenderSettings, check_stop, offscreen_env, render_frame
 from pipeline.preferences import QueryTable
 
 __all__ = ["StateRenderer", "LiveSegments"]
@@ -31,12 +33,13 @@ class StateRenderer:
         self.task, self.settings = task, settings
         self._env = None
 
-    def render_states(self, states: np.ndarray) -> np.ndarray:
-        """uint8 ``[F, H, W, 3]`` of every ``frame_stride``-th of ``[T, D]`` states."""
+    def render_states(self, states: np.ndarray, stop: threading.Event | None = None) -> np.ndarray:
+        """uint8 ``[F, H, W, 3]`` of every ``frame_stride``-th of ``[T, D]`` states (:func:`check_stop` between frames)."""
         if self._env is None:
             self._env = offscreen_env(self.task, self.settings)
         frames = []
         for state in states[:: self.settings.frame_stride]:
+            check_stop(stop)
             set_mujoco_state(self._env, np.asarray(state, dtype=np.float64))
             frames.append(render_frame(self._env))
         return np.stack(frames)
@@ -72,11 +75,12 @@ class LiveSegments:
         return QueryTable.from_pairs(self.renderer.task, pairs.empty().set("episode_index", episode).set("start", start),
                                      segment_length=states.shape[2])
 
-    def render_segment(self, episode_index: int, start: int, length: int) -> np.ndarray:
+    def render_segment(self, episode_index: int, start: int, length: int,
+                       stop: threading.Event | None = None) -> np.ndarray:
         states = self._states.get((episode_index, start))
         if states is None or len(states) < length:
             raise ValueError(f"segment (episode {episode_index}, start {start}) is not one of this session's")
-        return self.renderer.render_states(states[:length])
+        return self.renderer.render_states(states[:length], stop)
 
     def close(self) -> None:
         self.renderer.close()

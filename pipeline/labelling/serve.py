@@ -54,11 +54,11 @@ def serve_table(cfg: LabelConfig, on_ready: Callable[[str], None] | None = None)
     if on_ready is not None:
         on_ready(server.url)
     try:
-        while not stop.is_set():
-            if cfg.exit_when_done and server.wait(name, timeout=0.5):
+        while not stop.is_set():  # checked every 0.1 s: SIGTERM stops the server within a second
+            if cfg.exit_when_done and server.wait(name, timeout=0.1):
                 break
             if not cfg.exit_when_done:
-                stop.wait(0.5)
+                stop.wait(0.1)
     except KeyboardInterrupt:
         pass
     finally:

@@ -72,7 +72,8 @@ async function answer(label) {
   busy = true; enable(false); clearInterval(timer);
   try {
     const response = await fetch("/api/answer", {
-      method: "POST", headers: { "Content-Type": "application/json" },
+      // the token of this run of the server, from /api/state: a refused one (a restarted server) is renewed by refresh()
+      method: "POST", headers: { "Content-Type": "application/json", "X-Rewardpipe-Token": state.token },
       body: JSON.stringify({ session: state.session, query_id: state.query.query_id, label: label }),
     });
     const body = await response.json();
