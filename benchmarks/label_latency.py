@@ -29,6 +29,7 @@ import torch
 
 from pipeline.data.preference_sets import PreferenceSetRecipe, build_preference_set, load_task_episodes
 from pipeline.labelling import AnswerLog, LabelServer, RenderSettings, ReplayRenderer, Session
+from pipeline.labelling.server import TOKEN_HEADER
 from pipeline.preferences import QueryTable, sample_pairs
 
 
@@ -46,8 +47,10 @@ def _get(url: str) -> bytes:
         return response.read()
 
 
-def _post(url: str, body: dict) -> bytes:
-    request = urllib.request.Request(url, json.dumps(body).encode(), {"Content-Type": "application/json"})
+def _post(url: str, body: dict, token: str) -> bytes:
+    """A POST as the page sends it: with the run's token (from ``/api/state``)."""
+    headers = {"Content-Type": "application/json", TOKEN_HEADER: token}
+    request = urllib.request.Request(url, json.dumps(body).encode(), headers)
     with urllib.request.urlopen(request, timeout=60) as response:
         return response.read()
 
@@ -109,7 +112,7 @@ def main() -> None:
     cold = [f"{server.url}api/clip?session=bench&query_id={query_id}&side=left" for query_id in range(10, 10 + args.repeats)]
     cold_s = statistics.median([_median_seconds(lambda url=url: _get(url), 1) for url in cold])
     answers = iter(range(len(table)))
-    answer_s = _median_seconds(lambda: _post(server.url + "api/answer", {"session": "bench", "query_id": next(answers), "label": "left"}), 8)
+    answer_s = _median_seconds(lambda: _post(server.url + "api/answer", {"session": "bench", "query_id": next(answers), "label": "left"}, state["token"]), 8)
     server.stop()
     rows += [("GET /api/state", f"{state_s * 1e3:.1f} ms", ""),
              ("POST /api/answer (fsync'd)", f"{answer_s * 1e3:.1f} ms", ""),
