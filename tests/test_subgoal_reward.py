@@ -9,7 +9,7 @@ from torchrl.envs import Compose, EnvBase, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from pipeline.envs import make_batched_env, make_env
-from pipeline.planners import MeanPath, Planner
+from pipeline.planners import MeanPath, Planner, Retrieval
 from transforms.subgoal_reward import SubgoalReward
 
 START = torch.tensor([1.0, 0.0, 0.0])
@@ -185,6 +185,50 @@ def test_potential_mode_uses_the_previous_similarity_and_zero_at_reset_and_termi
     assert stepped["next", "terminated"].item()
     torch.testing.assert_close(stepped["next", "subgoal_similarity"], torch.tensor([-3.0]))
     torch.testing.assert_close(stepped["next", "reward"], torch.tensor([1.0 + 2.0 * (0.0 + 1 / 3)]))
+
+
+# a demo along the y axis: moves 1, then 2, then holds (path fractions 0, 1/3, 1, 1)
+LINE_DEMO = torch.tensor([[[1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [1.0, 3.0, 0.0], [1.0, 3.0, 0.0]]])
+
+
+def test_progress_potential_pays_for_the_fraction_of_the_demo_path_travelled():
+    transform = SubgoalReward(Retrieval(LINE_DEMO, num_neighbours=1), distance="progress", mode="potential",
+                              coef=3.0, gamma=1.0)
+    env = line_env(transform)
+    stepped, td = step(env, env.reset(), [0.0, 1.0, 0.0])  # s1 = (1, 1, 0): a third of the path
+    torch.testing.assert_close(stepped["next", "subgoal_similarity"], torch.tensor([1 / 3]))
+    torch.testing.assert_close(stepped["next", "reward"], torch.tensor([1.0 + 3.0 * (1 / 3 - 0.0)]))
+    stepped, td = step(env, td, [0.0, 2.0, 0.0])  # s2 = (1, 3, 0): the end
+    torch.testing.assert_close(stepped["next", "reward"], torch.tensor([1.0 + 3.0 * (1.0 - 1 / 3)]))
+    stepped, _ = step(env, td, [0.0, 0.0, 0.0])  # holding at the end pays the env reward only (gamma 1)
+    torch.testing.assert_close(stepped["next", "reward"], torch.tensor([1.0]))
+
+
+def test_progress_forward_matches_the_online_rewards_across_episode_ends():
+    torch.manual_seed(0)
+    transform = SubgoalReward(Retrieval(torch.randn(3, 8, 3).cumsum(1), num_neighbours=2), distance="progress",
+                              mode="potential", coef=5.0, gamma=0.9)
+    env = line_env(transform, batch_size=(2,), episode_length=3)
+    rollout = env.rollout(8, break_when_any_done=False)
+    assert rollout["next", "done"].any() and rollout["next", "subgoal_similarity"].std() > 0
+    offline = rollout.exclude("subgoal_history", "subgoal_similarity", "env_reward")
+    offline["next"] = offline["next"].exclude("subgoal_history", "subgoal_similarity", "env_reward")
+    offline["next", "reward"] = rollout["next", "env_reward"]
+    transform(offline)
+    torch.testing.assert_close(offline["next", "subgoal_similarity"], rollout["next", "subgoal_similarity"])
+    torch.testing.assert_close(offline["next", "reward"], rollout["next", "reward"])
+
+
+@pytest.mark.parametrize(
+    "planner, message",
+    [
+        (MeanPath(LINE_DEMO), "distance 'progress' needs a planner with progress"),
+        (Retrieval(LINE_DEMO, history_length=2, num_neighbours=1), "got Retrieval with history_length 2"),
+    ],
+)
+def test_progress_needs_a_retrieval_planner_of_one_state(planner, message):
+    with pytest.raises(ValueError, match=message):
+        SubgoalReward(planner, distance="progress")
 
 
 @pytest.mark.parametrize(

@@ -1,13 +1,14 @@
 """PPO with the subgoal reward: the config section, the batch reward it builds, per-batch = per-step, a short run."""
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.envs import ClipTransform, Compose
 from torchrl.envs.utils import RandomPolicy
 
 from pipeline.cli import main
 from pipeline.envs import OBS_DIM, make_batched_env
 from pipeline.planners import SequenceModel
-from pipeline.rl import CollectedBatches, ReturnScaling, make_ppo_env, make_ppo_reward
+from pipeline.rl import CollectedBatches, EpisodeStats, ReturnScaling, make_ppo_env, make_ppo_reward
 from transforms import SubgoalReward
 from tests.test_ppo import SMALL, read_csv, small_config
 
@@ -28,13 +29,14 @@ def test_training_env_adds_the_subgoal_term_on_top_of_the_batch(planner, demos_r
                          "reward.subgoal.coef=2.0")
     env = make_ppo_env(cfg, num_envs=2, seed=0)
     reward, scaling = make_ppo_reward(cfg, env)
-    (batches,) = reward
+    batches, _ = reward  # the subgoal reward, then its copy for train/shaped_return
     subgoal = batches.transform
     assert isinstance(subgoal, SubgoalReward) and scaling is None and batches.context == 1
     assert type(subgoal.planner).__name__ == {"retrieval": "Retrieval", "mean_path": "MeanPath"}[planner]
     assert subgoal.planner.num_demos == 2 and subgoal.dims.tolist() == [0, 1, 2, 4, 5, 6]
     td = reward(env.rollout(5))
     torch.testing.assert_close(td["next", "reward"], td["next", "env_reward"] + 2.0 * td["next", "subgoal_similarity"])
+    torch.testing.assert_close(td["next", "shaped_reward"], td["next", "reward"])
     assert (td["next", "subgoal_similarity"] <= 0).all()  # -MSE
     # the demos were collected once and are reused
     assert len(list(demos_root.glob("reach-v3/expert-2-seed1000/shards/*"))) == 1
@@ -77,13 +79,16 @@ def test_short_subgoal_run_logs_the_env_return(demos_root, tmp_path):
                  "reward.planner.num_demos=2"]) == 0
     returns = read_csv(run_dir, "train/episode_return")
     assert returns and all(value > 0 for _, value in returns)  # the env's return, not the shaped reward
+    shaped = read_csv(run_dir, "train/shaped_return")  # and beside it what the agent was trained on (-MSE added)
+    assert [frames for frames, _ in shaped] == [frames for frames, _ in returns]
+    assert all(trained < env for (_, trained), (_, env) in zip(shaped, returns))
     assert [frames for frames, _ in read_csv(run_dir, "train/lr")][-1] == 512
 
 
 @pytest.mark.parametrize(
     "override, message",
     [
-        ("reward.subgoal.distance=l1", "reward.subgoal.distance must be one of cosine, mse, got 'l1'"),
+        ("reward.subgoal.distance=l1", "reward.subgoal.distance must be one of cosine, mse, progress, got 'l1'"),
         ("reward.subgoal.mode=multiply", "reward.subgoal.mode must be one of add, replace, potential"),
         ("reward.planner.kind=knn", "reward.planner.kind must be one of mean_path, retrieval, sequence_model, got 'knn'"),
         ("reward.subgoal.num_subgoals=3", "reward.subgoal.num_subgoals=3 must be in [1, reward.planner.horizon=1]"),
@@ -98,3 +103,19 @@ def test_bad_subgoal_config_is_one_line_before_training(override, message, tmp_p
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
     assert not (tmp_path / "run").exists()
+
+
+def test_shaped_returns_are_summed_over_episodes_that_span_batches():
+    stats = EpisodeStats(shaped_key=("next", "shaped_reward"))
+
+    def batch(shaped, done):  # one env, three steps; the env return is not what is checked here
+        column = lambda values: torch.tensor(values).view(1, 3, 1)  # noqa: E731
+        return TensorDict(next=TensorDict(
+            success=column([0.0] * 3), done=column(done), episode_reward=column([0.0] * 3),
+            shaped_reward=column(shaped), batch_size=[1, 3]), batch_size=[1, 3])
+
+    assert stats(batch([1.0, 2.0, 3.0], [False, False, False])) is None
+    first = stats(batch([4.0, 5.0, 6.0], [True, False, False]))  # ends the episode begun in the first batch
+    assert first["train/shaped_return"] == 10.0
+    second = stats(batch([1.0, 1.0, 1.0], [False, True, False]))
+    assert second["train/shaped_return"] == 5.0 + 6.0 + 1.0 + 1.0
