@@ -91,7 +91,7 @@ class ScalarLog:
             file.write(f"{frames},{value}\n")
 
 
-def main() -> None:
+def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     # ---- every hyperparameter, with configs/train_sac.yaml's key
     parser.add_argument("--task", default="door-close-v3")                            # env.task
@@ -111,16 +111,20 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=2500)                       # eval.every_frames
     parser.add_argument("--eval-episodes", type=int, default=4)                       # eval.num_episodes
     parser.add_argument("--run-dir", type=Path, required=True)
-    args = parser.parse_args()
+    return parser
+
+
+def train(args: argparse.Namespace) -> dict:
+    """Run the loop with ``args`` (:func:`parser`'s); returns the last training and evaluation success and frames/s."""
     if args.num_envs < 1 or args.frames_per_batch % args.num_envs:
-        parser.error(f"--frames-per-batch {args.frames_per_batch} must be a multiple of --num-envs {args.num_envs}")
+        raise ValueError(f"--frames-per-batch {args.frames_per_batch} must be a multiple of --num-envs {args.num_envs}")
 
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
     torch.set_num_threads(1)
     args.run_dir.mkdir(parents=True, exist_ok=True)
     if (args.run_dir / "logs").exists():
-        parser.error(f"--run-dir {args.run_dir} holds a run already (this loop does not resume)")
+        raise ValueError(f"--run-dir {args.run_dir} holds a run already (this loop does not resume)")
     config = {"name": "plain-sac", "seed": args.seed, "env": {"task": args.task}} | {
         key: (str(value) if isinstance(value, Path) else value) for key, value in vars(args).items()}
     (args.run_dir / "config.yaml").write_text(yaml.safe_dump(config))
@@ -217,9 +221,13 @@ def main() -> None:
             log("eval/return", frames, eval_return)
             print(f"frames {frames}: train success {last_success:.2f}, eval success {last_eval:.2f}, "
                   f"eval return {eval_return:.0f}, {frames / (time.perf_counter() - start):.0f} frames/s", flush=True)
-    print(json.dumps({"task": args.task, "seed": args.seed, "frames": frames, "train_success": last_success,
-                      "eval_success": last_eval, "frames_per_s": round(frames / (time.perf_counter() - start), 1)}))
+    return {"task": args.task, "seed": args.seed, "frames": frames, "train_success": last_success,
+            "eval_success": last_eval, "frames_per_s": round(frames / (time.perf_counter() - start), 1)}
 
 
 if __name__ == "__main__":
-    main()
+    arguments = make_parser()
+    try:
+        print(json.dumps(train(arguments.parse_args())))
+    except ValueError as error:
+        arguments.error(str(error))

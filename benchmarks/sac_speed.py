@@ -8,11 +8,14 @@ Two measurements, each side by side, alternating over ``--repeats`` rounds, best
    labels each collected batch at once (what ``rewardpipe train learner=sac`` runs); and
    with the same transform on the env, labelling every step. The share is the extra time
    per frame over that collector's time per frame. Target: <= 5 %.
-2. Updates: rewardpipe's SAC Trainer (SACLoss, SoftUpdate after every step, replay-buffer
+2. Updates: rewardpipe's SAC Trainer (LeanSACLoss, SoftUpdate after every step, replay-buffer
    sampling, DefaultOptimizationStepper), timed from the first to the last update of
    each batch, against a CleanRL-style ``sac_continuous_action`` update written here
    (two Q nets, target nets, tanh-Gaussian actor, learned temperature, one sampled
    minibatch per step from a tensor buffer), both at batch 512 with the config's networks.
+3. End to end: ``rewardpipe train learner=sac`` against ``benchmarks/plain_sac.py`` (the
+   plain loop grown into a full training run), the same frames, envs, batch and
+   update-to-data ratio, no evaluation: frames/s of each (``--end-to-end-frames``; 0 skips it).
 
     python benchmarks/sac_speed.py --task drawer-open-v3 --num-envs 4
     python benchmarks/sac_speed.py --num-envs 16 --batches 0 --clock cpu  # collection only, CPU time (shared cores)
@@ -30,12 +33,13 @@ import torch
 from torch import nn
 from torchrl.collectors import Collector
 
+import plain_sac
 from common import CLOCKS
 
 from pipeline.cli import check_command_line
 from pipeline.rewards import RewardEnsemble
 from pipeline.rl.rewards import CollectedBatches
-from pipeline.rl.sac import make_sac_actor, make_sac_env, make_sac_reward, make_sac_trainer
+from pipeline.rl.sac import make_sac_actor, make_sac_env, make_sac_reward, make_sac_trainer, train_sac
 
 
 def sac_config(task: str, num_envs: int, run_dir: str, *overrides: str):
@@ -89,6 +93,22 @@ def rewardpipe_updates(cfg, batches: int) -> float:
     trainer.train()
     measured = spans[-batches:]
     return batches * cfg.optim_steps_per_batch / sum(measured)
+
+
+def end_to_end(task: str, frames: int, tmp: str, repeat: int, clock) -> tuple[float, float]:
+    """Frames/s of a whole rewardpipe SAC run and of the plain loop's, same settings (plain_sac.py's defaults)."""
+    random_frames, batch = frames // 4, 256
+    cfg = sac_config(task, 4, f"{tmp}/e2e{repeat}", f"collector.total_frames={frames}", f"buffer.batch_size={batch}",
+                     f"collector.init_random_frames={random_frames}", "optim.utd_ratio=0.5")
+    start = clock()
+    train_sac(cfg)
+    rewardpipe = frames / (clock() - start)
+    args = plain_sac.make_parser().parse_args([
+        "--task", task, "--total-frames", str(frames), "--init-random-frames", str(random_frames), "--batch-size", str(batch),
+        "--utd-ratio", "0.5", "--eval-every", "0", "--run-dir", f"{tmp}/plain{repeat}"])
+    start = clock()
+    plain_sac.train(args)
+    return rewardpipe, frames / (clock() - start)
 
 
 # ---------------------------------------------------------------- the plain loop (CleanRL's sac_continuous_action update)
@@ -165,13 +185,14 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=2000, help="frames collected per collection measurement")
     parser.add_argument("--batches", type=int, default=2,
                         help="measured batches of 200 updates (after one warm-up); 0 measures collection only")
+    parser.add_argument("--end-to-end-frames", type=int, default=2000, help="frames of each whole run (0: skip)")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads, the same for all")
     parser.add_argument("--clock", choices=CLOCKS, default="wall", help="cpu: this process's CPU time (shared cores)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    best = {"fps": dict.fromkeys(PLACEMENTS, 0.0), "rewardpipe_ups": 0.0, "plain_ups": 0.0}
+    best = {"fps": dict.fromkeys(PLACEMENTS, 0.0), "rewardpipe_ups": 0.0, "plain_ups": 0.0, "e2e": (0.0, 0.0)}
     with tempfile.TemporaryDirectory() as tmp:
         model_path = RewardEnsemble().save(f"{tmp}/reward_ensemble.safetensors")  # the report's 3 x 43-256-256-1
         for repeat in range(args.repeats):
@@ -182,6 +203,9 @@ def main() -> None:
             fps = collectors_side_by_side(env_cfg, pref_cfg, args.frames, CLOCKS[args.clock])
             if sum(fps.values()) > sum(best["fps"].values()):  # the least disturbed round
                 best["fps"] = fps
+            if args.end_to_end_frames:
+                e2e = end_to_end(args.task, args.end_to_end_frames, tmp, repeat, CLOCKS[args.clock])
+                best["e2e"] = tuple(max(old, new) for old, new in zip(best["e2e"], e2e))
             if not args.batches:
                 continue
             frames = 200 * (args.batches + 1)
@@ -200,15 +224,21 @@ def main() -> None:
     print(f"{'PreferenceReward as postproc, per batch (SAC runs this)':56s} {fps['postproc']:9.0f} {share['postproc']:8.1%}")
     print(f"{'PreferenceReward on the env, per step':56s} {fps['on the env']:9.0f} {share['on the env']:8.1%}")
     print(f"{'SAC updates (batch 512)':56s} {'updates/s':>9s} {'vs plain':>9s}")
-    print(f"{'rewardpipe (SACLoss, SoftUpdate, buffer, Trainer)':56s} {best['rewardpipe_ups']:9.1f} {ratio:8.2f}x")
+    print(f"{'rewardpipe (LeanSACLoss, SoftUpdate, buffer, Trainer)':56s} {best['rewardpipe_ups']:9.1f} {ratio:8.2f}x")
     print(f"{'plain single-file PyTorch update (CleanRL-style)':56s} {best['plain_ups']:9.1f} {1.0:8.2f}x")
+    e2e_rp, e2e_plain = best["e2e"]
+    e2e_ratio = e2e_rp / e2e_plain if e2e_plain else float("nan")
+    print(f"{'whole runs, batch 256, 0.5 updates/frame':56s} {'frames/s':>9s} {'vs plain':>9s}")
+    print(f"{'rewardpipe train learner=sac':56s} {e2e_rp:9.1f} {e2e_ratio:8.2f}x")
+    print(f"{'benchmarks/plain_sac.py':56s} {e2e_plain:9.1f} {1.0:8.2f}x")
     print(json.dumps({
         "task": args.task, "num_envs": args.num_envs, "threads": args.threads, "clock": args.clock,
         "env_fps": round(fps["env reward"]), "postproc_fps": round(fps["postproc"]), "on_env_fps": round(fps["on the env"]),
         "preference_share": round(share["postproc"], 4), "on_env_share": round(share["on the env"], 4),
         "target_share_le_5pct": share["postproc"] <= 0.05,
         "rewardpipe_updates_per_s": round(best["rewardpipe_ups"], 1), "plain_updates_per_s": round(best["plain_ups"], 1),
-        "updates_ratio": round(ratio, 3),
+        "updates_ratio": round(ratio, 3), "target_updates_ge_1x": ratio >= 1.0,
+        "e2e_rewardpipe_fps": round(e2e_rp, 1), "e2e_plain_fps": round(e2e_plain, 1), "e2e_ratio": round(e2e_ratio, 3),
     }))
 
 
