@@ -6,8 +6,9 @@ One batched env and TorchRL's Collector with a 64-64 tanh MLP policy, ``--frames
 frames per batch (PPO's 2048). Each planner's SubgoalReward runs in two places: as the
 Collector's ``postproc``, relabelling each collected batch at once (``CollectedBatches``,
 what ``rewardpipe train`` runs), and on top of the batched env, once per step.
-Configurations are interleaved over ``--repeats`` rounds and each keeps its best. Target:
-at most 5% overhead for the mean-path and retrieval planners. The last line is one JSON object.
+The progress potential (``distance="progress"``, experiment/progress_potential.yaml) is one
+more row. Configurations are interleaved over ``--repeats`` rounds and each keeps its best.
+Target: at most 5% overhead for the mean-path, retrieval and progress rewards. The last line is one JSON object.
 """
 from __future__ import annotations
 
@@ -77,17 +78,19 @@ def main() -> None:
         demos = episode_states(dataset.episodes())
     sequence_model = SequenceModel(OBS_DIM, horizon=1, history_length=4)
     sequence_model.fit(demos, epochs=2)
-    planners = {
-        "mean path": MeanPath(demos),
-        "retrieval (5 neighbours)": Retrieval(demos, num_neighbours=5),
-        "sequence model (H=4)": sequence_model,
+    rewards = {  # name -> (planner, SubgoalReward's other arguments)
+        "mean path": (MeanPath(demos), {}),
+        "retrieval (5 neighbours)": (Retrieval(demos, num_neighbours=5), {}),
+        "sequence model (H=4)": (sequence_model, {}),
+        "progress (10 neighbours)": (Retrieval(demos, num_neighbours=10),
+                                     {"distance": "progress", "mode": "potential", "coef": 300.0, "gamma": 1.0}),
     }
     rows = [("no transform", None, "none")]
-    rows += [(name, planner, placement) for name, planner in planners.items() for placement in PLACEMENTS]
+    rows += [(name, reward, placement) for name, reward in rewards.items() for placement in PLACEMENTS]
     best = dict.fromkeys([(name, placement) for name, _, placement in rows], (float("inf"), 0.0))
     for _ in range(args.repeats):
-        for name, planner, placement in rows:
-            transform = None if planner is None else SubgoalReward(planner)
+        for name, reward, placement in rows:
+            transform = None if reward is None else SubgoalReward(reward[0], **reward[1])
             seconds = seconds_per_frame(args.task, args.num_envs, args.frames, args.frames_per_batch, transform, placement,
                                         CLOCKS[args.clock])
             best[name, placement] = min(best[name, placement], seconds)
@@ -102,12 +105,13 @@ def main() -> None:
     print("overhead: the row's time per frame over the no-transform row's; its own: the postproc's own clocked time per frame over it")
     summary = {"task": args.task, "num_envs": args.num_envs, "demos": args.demos, "frames_per_batch": args.frames_per_batch,
                "base_us_per_frame": round(base * 1e6, 1), "clock": args.clock}
-    for name in planners:
+    for name in rewards:
         short = name.split(" (")[0].replace(" ", "_")
         summary[f"overhead_{short}"] = round(best[name, "per batch"][0] / base - 1, 4)
         summary[f"own_share_{short}"] = round(best[name, "per batch"][1] / base, 4)
         summary[f"overhead_{short}_per_step"] = round(best[name, "per step"][0] / base - 1, 4)
-    summary["target_le_5pct_mean_path_and_retrieval"] = max(summary["overhead_mean_path"], summary["overhead_retrieval"]) <= 0.05
+    summary["target_le_5pct_mean_path_retrieval_progress"] = max(
+        summary["overhead_mean_path"], summary["overhead_retrieval"], summary["overhead_progress"]) <= 0.05
     print(json.dumps(summary))
 
 
