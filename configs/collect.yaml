@@ -15,9 +15,10 @@ policy_mix:               # episodes per behaviour policy (seed 003 / HS22 label
 action_noise_std: 0.0     # Gaussian action noise (seed 003 and HS22: 0.1)
 epsilon: 0.0              # probability of a uniform random action per step
 goal_index: null          # null: a random goal variation per episode (MT1); 0..49: fixed
-num_envs: 8               # episodes stepped as one batch (also the shard size)
+num_envs: 8               # episodes stepped as one batch (also the shard size); the envs and counts must fit this
+                          # machine's memory and out's free disk (estimates checked before any work)
 num_workers: 1            # processes the batch is spread over (must divide num_envs)
-max_episode_steps: 500    # Meta-World truncates at 500
+max_episode_steps: 500    # at most 500: Meta-World truncates at 500 (a longer limit is refused)
 progress: true            # progress bar
 
 hydra:

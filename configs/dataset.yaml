@@ -35,7 +35,7 @@ prior_policy_mix:         # episodes per goal variation of valid_prior, the prio
 prior_action_noise_std: 0.0   # clean: no action noise
 discount: 0.99            # gamma of the per-step ("next", "discount") field, added at load: gamma * (1 - terminated)
 num_envs: 5               # episodes stepped as one batch in a goal shard (5 divides 15, 25 and 10; the 2 random run in a batch of 5)
-max_episode_steps: 500    # Meta-World truncates at 500
+max_episode_steps: 500    # at most 500: Meta-World truncates at 500 (a longer limit is refused)
 num_workers: 2            # goal shards collected at once (process: 1 runs in this process, more in a spawn pool)
 backend: process          # process: one machine | ray: Ray tasks on a local instance or the cluster at ray_address
 ray_address: null         # backend=ray: null starts a local Ray, "auto" joins a running cluster

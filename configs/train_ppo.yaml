@@ -17,7 +17,7 @@ env:
   num_envs: 4             # envs stepped as one batch (CleanRL: 1); 4 x 512 steps: every batch holds whole episodes
                           # (collection here: 4 envs 1.7k, 8 2.7k, 16 3.3k frames/s, but 8+ split episodes across batches)
   num_workers: 1          # processes the envs are spread over (must divide num_envs)
-  max_episode_steps: 500  # Meta-World truncates at 500; episodes never terminate
+  max_episode_steps: 500  # at most 500: Meta-World truncates at 500; episodes never terminate
   normalize_observations: true  # standardise observations by their running mean/std, all frames so far (CleanRL: NormalizeObservation)
   normalize_rewards: true       # reward / std of the discounted return (CleanRL: NormalizeReward)
   clip: 10.0              # normalised observations and rewards are clipped to [-clip, clip] (CleanRL: 10)
@@ -73,7 +73,8 @@ reward:
     time_window: null     # mean_path: search demo times within this many steps of the agent's (null: all)
     num_neighbours: 10    # retrieval: nearest demo moments averaged
     epochs: 50            # sequence_model: training passes over the demos
-    path: null            # sequence_model: a saved model (.safetensors) to load instead of training
+    path: null            # sequence_model: a saved model (.safetensors) to load instead of training; its horizon and
+                          # history_length must equal the two above (a mismatch is refused before the run, not overridden)
 
 logger:
   backend: csv            # csv (run_dir/logs/scalars/<metric>.csv: frames,value) | tensorboard

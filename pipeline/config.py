@@ -6,6 +6,9 @@ schema in its defaults list, so Hydra refuses unknown keys and wrong types, and
 """
 from __future__ import annotations
 
+import math
+import os
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional
@@ -13,7 +16,7 @@ from typing import Dict, List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from pipeline.envs import MAX_EPISODE_STEPS, NUM_GOALS, OBS_DIM, check_task
+from pipeline.envs import MAX_EPISODE_STEPS, NUM_GOALS, OBS_DIM, check_episode_steps, check_task
 
 __all__ = ["CollectConfig", "TrainPPOConfig", "TrainSACConfig", "DatasetConfig", "TrainRewardConfig", "PretrainConfig", "AdaptConfig", "PlotConfig", "PlotAdaptConfig", "LabelConfig", "SCHEMAS", "schema_of", "to_config", "register_schemas"]
 
@@ -23,8 +26,55 @@ def _at_least(name: str, value, low) -> None:
         raise ValueError(f"{name} must be >= {low}, got {value}")
 
 
+def _gib(size: int) -> str:
+    return f"{size / 2**30:.1f} GiB"
+
+
+def _sizes(sizes: dict) -> str:
+    return ", ".join(f"{key}={value}" for key, value in sizes.items())
+
+
+def _check_memory(needed: int, sizes: dict) -> None:
+    """One line before any work when ``sizes`` need more memory (their owner's estimate) than this machine has."""
+    total = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    if needed > total:
+        raise ValueError(f"{_sizes(sizes)} need about {_gib(needed)} of memory (estimated), this machine has {_gib(total)}")
+
+
+def _check_disk(needed: int, out: str, sizes: dict) -> None:
+    """One line before any work when a dataset of ``needed`` bytes does not fit where ``out`` is (what it holds counts as free)."""
+    path = Path(out).absolute()
+    held = sum(file.stat().st_size for file in path.rglob("*") if file.is_file()) if path.is_dir() else 0
+    while not path.exists():
+        path = path.parent
+    free = shutil.disk_usage(path).free + held
+    if needed > free:
+        raise ValueError(f"{_sizes(sizes)} need about {_gib(needed)} of disk (estimated), {out} has {_gib(free)} free")
+
+
+def _check_numbers(value, key: str = "") -> None:
+    """Every integer a count, size, index, step, seed or port (``[0, 2**63)``, what torch takes); every float finite.
+
+    Checked for every key, before the schemas' own ranges, so no value reaches numpy, torch or an
+    estimate as NaN, infinity, a negative seed or an integer that overflows.
+    """
+    if isinstance(value, dict):
+        for name, item in value.items():
+            _check_numbers(item, f"{key}.{name}" if key else str(name))
+    elif isinstance(value, list):
+        for index, item in enumerate(value):
+            _check_numbers(item, f"{key}[{index}]")
+    elif isinstance(value, int) and not isinstance(value, bool) and not 0 <= value < 2**63:
+        raise ValueError(f"{key} must be an integer in [0, 2**63), got {value}")
+    elif isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"{key} must be a finite number, got {value}")
+
+
 def _check_task_data(root: str, recipe, split: str, tasks) -> None:
-    """Every goal shard of ``tasks`` in ``split`` is complete (metadata only): a set still being built fails here, not mid-run."""
+    """Every goal shard of ``tasks`` in ``split`` is complete and loads (sizes checked, no pickle; nothing read yet).
+
+    A set still being built, damaged or poisoned fails here, before any work, not mid-run.
+    """
     from pipeline.data.episodes import load_episodes
     from pipeline.data.preference_sets import DatasetError, goal_shard_path
 
@@ -53,20 +103,27 @@ class CollectConfig:
     progress: bool = MISSING
 
     def __post_init__(self):
-        from pipeline.data.collect import shard_plan  # checks labels and counts
+        from pipeline.data.collect import collection_bytes, shard_plan  # shard_plan checks labels and counts
+        from pipeline.data.episodes import dataset_bytes
 
         check_task(self.task)
         _at_least("num_envs", self.num_envs, 1)
         _at_least("num_workers", self.num_workers, 1)
         if self.num_envs % self.num_workers:
             raise ValueError(f"num_workers={self.num_workers} must divide num_envs={self.num_envs}")
-        _at_least("max_episode_steps", self.max_episode_steps, 1)
+        check_episode_steps(self.max_episode_steps)
         _at_least("action_noise_std", self.action_noise_std, 0.0)
         if not 0.0 <= self.epsilon <= 1.0:
             raise ValueError(f"epsilon must be in [0, 1], got {self.epsilon}")
         if self.goal_index is not None and not 0 <= self.goal_index < NUM_GOALS:
             raise ValueError(f"goal_index must be null or in [0, {NUM_GOALS}), got {self.goal_index}")
         shard_plan(dict(self.policy_mix), self.num_envs)
+        episodes = sum(self.policy_mix.values())
+        sizes = {"num_envs": self.num_envs, "num_workers": self.num_workers, "policy_mix episodes": episodes,
+                 "max_episode_steps": self.max_episode_steps}
+        _check_memory(collection_bytes(dict(self.policy_mix), self.num_envs, self.num_workers, self.goal_index,
+                                       self.max_episode_steps), sizes)
+        _check_disk(dataset_bytes(episodes, self.max_episode_steps), self.out, sizes)
 
 
 @dataclass
@@ -155,6 +212,21 @@ class PlannerConfig:
             raise ValueError(f"reward.planner.num_neighbours={self.num_neighbours} exceeds the demos' states")
         if self.time_window is not None:
             _at_least("reward.planner.time_window", self.time_window, 0)
+        if self.kind == "sequence_model" and self.path:
+            self._check_saved_model()
+
+    def _check_saved_model(self) -> None:
+        """A saved planner must be what the config describes: a config that disagrees with it is refused, not overridden."""
+        from pipeline.planners import SequenceModel
+
+        saved = SequenceModel.load(self.path)
+        for name in ("horizon", "history_length"):
+            if getattr(saved, name) != getattr(self, name):
+                raise ValueError(f"reward.planner.path={self.path} was trained with {name}={getattr(saved, name)}, "
+                                 f"reward.planner.{name}={getattr(self, name)}: set it to {getattr(saved, name)}, or train another planner")
+        if saved.state_dim != OBS_DIM:
+            raise ValueError(f"reward.planner.path={self.path} predicts {saved.state_dim}-d states, a task's are {OBS_DIM}-d "
+                             f"(each task of a multi-task run is given its states without the one-hot task id)")
 
 
 @dataclass
@@ -274,6 +346,7 @@ class TrainPPOConfig:
 
         from pipeline.rl.hooks import VIDEO_FORMATS
         from pipeline.rl.models import ACTIVATIONS, DISTRIBUTIONS
+        from pipeline.rl.ppo import check_run_dir, memory_bytes
         from pipeline.rl.rewards import check_reward_kind
 
         env, collector, optim = self.env, self.collector, self.optim
@@ -289,7 +362,7 @@ class TrainPPOConfig:
         _at_least("env.num_workers", env.num_workers, 1)
         if env.num_envs % env.num_workers:
             raise ValueError(f"env.num_workers={env.num_workers} must divide env.num_envs={env.num_envs}")
-        _at_least("env.max_episode_steps", env.max_episode_steps, 1)
+        check_episode_steps(env.max_episode_steps, "env.max_episode_steps")
         if env.clip <= 0:
             raise ValueError(f"env.clip must be > 0, got {env.clip}")
         frames = collector.frames_per_batch
@@ -334,6 +407,11 @@ class TrainPPOConfig:
         _at_least("eval.video_steps", self.eval.video_steps, 1)
         _at_least("checkpoint.every_frames", self.checkpoint.every_frames, 1)
         _at_least("checkpoint.keep_last", self.checkpoint.keep_last, 1)
+        _check_memory(memory_bytes(self), {
+            "env.num_envs": env.num_envs, "eval.num_episodes": self.eval.num_episodes, "collector.frames_per_batch": frames,
+            **({"reward.planner.num_demos": self.reward.planner.num_demos} if self.reward.kind == "subgoal" else {}),
+        })
+        check_run_dir(self)
 
 
 @dataclass
@@ -484,13 +562,16 @@ class TrainSACConfig:
         from pipeline.rl.feedback import UPDATE_RULES
         from pipeline.rl.hooks import VIDEO_FORMATS
         from pipeline.rl.models import ACTIVATIONS
+        from pipeline.rl.ppo import check_run_dir
+        from pipeline.rl.sac import memory_bytes
 
         env, collector, fb, pref = self.env, self.collector, self.feedback, self.reward.preference
         if self.algorithm != "sac":
             raise ValueError(f"algorithm must be sac in this schema, got {self.algorithm!r}")
         check_task(env.task)
+        check_episode_steps(env.max_episode_steps, "env.max_episode_steps")
         for name, value in (("num_threads", self.num_threads), ("env.num_envs", env.num_envs),
-                            ("env.num_workers", env.num_workers), ("env.max_episode_steps", env.max_episode_steps),
+                            ("env.num_workers", env.num_workers),
                             ("buffer.batch_size", self.buffer.batch_size), ("eval.num_episodes", self.eval.num_episodes),
                             ("checkpoint.every_frames", self.checkpoint.every_frames),
                             ("checkpoint.keep_last", self.checkpoint.keep_last)):
@@ -506,6 +587,8 @@ class TrainSACConfig:
         _at_least("collector.init_random_frames", collector.init_random_frames, 0)
         if self.buffer.capacity < frames:
             raise ValueError(f"buffer.capacity={self.buffer.capacity} must hold one batch of collector.frames_per_batch={frames}")
+        _check_memory(memory_bytes(self), {"env.num_envs": env.num_envs, "eval.num_episodes": self.eval.num_episodes,
+                                           "collector.frames_per_batch": frames, "buffer.capacity": self.buffer.capacity})
         if not self.model.hidden_sizes or min(self.model.hidden_sizes) < 1:
             raise ValueError(f"model.hidden_sizes must be non-empty positive widths, got {list(self.model.hidden_sizes)}")
         for name, value, choices in (
@@ -609,6 +692,7 @@ class TrainSACConfig:
             for name in ("adapt_lr", "lr"):
                 if not getattr(fb, name) > 0:
                     raise ValueError(f"feedback.{name} must be > 0, got {getattr(fb, name)}")
+        check_run_dir(self)
 
 
 @dataclass
@@ -633,10 +717,16 @@ class DatasetConfig:
     progress: bool = MISSING
 
     def __post_init__(self):
-        from pipeline.data.preference_sets import check_backend
+        from pipeline.data.episodes import dataset_bytes
+        from pipeline.data.preference_sets import build_bytes, check_backend
 
-        self.recipe()  # checks tasks, goals, mixes, noise and discount
+        shards = self.recipe().goal_shards(self.root)  # the recipe checks tasks, goals, mixes, noise, discount, length
         check_backend(self.backend, self.num_workers)
+        episodes = sum(shard.num_episodes for shard in shards)
+        sizes = {"num_envs": self.num_envs, "num_workers": self.num_workers, "episodes": episodes,
+                 "max_episode_steps": self.max_episode_steps}
+        _check_memory(build_bytes(shards, self.num_workers), sizes)
+        _check_disk(dataset_bytes(episodes, self.max_episode_steps), self.root, sizes)
 
     def recipe(self):
         """The :class:`~pipeline.data.preference_sets.PreferenceSetRecipe` these values describe."""
@@ -674,6 +764,7 @@ class TrainRewardConfig:
     def __post_init__(self):
         from pipeline.data.preference_sets import SPLITS, DatasetError, read_recipe
         from pipeline.preferences import make_teacher
+        from pipeline.rewards.train import STATE, load_training_state
 
         check_task(self.task)
         make_teacher(self.teacher)  # a preset name
@@ -694,6 +785,9 @@ class TrainRewardConfig:
                 f"segment_length={self.segment_length} is longer than the episodes of {self.dataset_root} "
                 f"({recipe.max_episode_steps} steps)"
             )
+        _check_task_data(self.dataset_root, recipe, self.split, [self.task])
+        if (Path(self.out) / STATE).exists():
+            load_training_state(Path(self.out) / STATE)  # a damaged state is reported now, not once Hydra has started
 
 
 @dataclass
@@ -731,6 +825,8 @@ class PretrainConfig:
     def __post_init__(self):
         from pipeline.data.preference_sets import DatasetError, read_recipe
         from pipeline.meta import META_ALGORITHMS, MetaLearner
+        from pipeline.meta.pretrain import CHECKPOINTS
+        from pipeline.rl.hooks import refuse_unsafe_checkpoint
         from pipeline.preferences import make_teacher
         from pipeline.rewards.model import RewardModel
 
@@ -761,6 +857,7 @@ class PretrainConfig:
         _check_task_data(self.dataset_root, recipe, "train", recipe.train_tasks)
         if self.valid_every:
             _check_task_data(self.dataset_root, recipe, "valid", recipe.valid_tasks)
+        refuse_unsafe_checkpoint(Path(self.out) / CHECKPOINTS)
         if self.segment_length > recipe.max_episode_steps:
             raise ValueError(
                 f"segment_length={self.segment_length} is longer than the episodes of {self.dataset_root} "
@@ -906,7 +1003,9 @@ class LabelConfig:
 
     def __post_init__(self):
         from pipeline.data.preference_sets import SPLITS, DatasetError, read_recipe
+        from pipeline.labelling.answers import read_answers
         from pipeline.labelling.clips import RenderSettings, check_camera
+        from pipeline.labelling.serve import answers_path
         from pipeline.preferences import QueryTable
 
         if self.queries is None:
@@ -924,10 +1023,13 @@ class LabelConfig:
         if len(table.tasks) != 1:
             raise ValueError(f"{self.queries} holds queries of {', '.join(table.tasks)}; label one task's table at a time")
         check_camera(table.tasks[0], self.camera)
-        tasks = read_recipe(self.dataset_root).tasks(self.split)
+        recipe = read_recipe(self.dataset_root)
+        tasks = recipe.tasks(self.split)
         if table.tasks[0] not in tasks:
             raise DatasetError(f"preference set {self.dataset_root} has no {self.split} task {table.tasks[0]!r} "
                                f"(the task of {self.queries}); its {self.split} tasks: {', '.join(tasks) or 'none'}")
+        _check_task_data(self.dataset_root, recipe, self.split, [table.tasks[0]])
+        read_answers(answers_path(self))  # a damaged or foreign answers file is reported now, not once Hydra has started
 
 
 SCHEMAS = {
@@ -949,7 +1051,9 @@ def to_config(command: str, cfg: DictConfig):
     cfg = cfg.copy()
     OmegaConf.set_struct(cfg, False)
     cfg.pop("hydra", None)
-    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(schema_of(command, cfg)), cfg))
+    merged = OmegaConf.merge(OmegaConf.structured(schema_of(command, cfg)), cfg)
+    _check_numbers(OmegaConf.to_container(merged, resolve=True, throw_on_missing=False))
+    return OmegaConf.to_object(merged)
 
 
 def schema_of(command: str, cfg: DictConfig) -> type:

@@ -48,6 +48,9 @@ __all__ = [
     "TASKS",
     "NUM_GOALS",
     "MAX_EPISODE_STEPS",
+    "ENV_BYTES",
+    "PROCESS_BYTES",
+    "check_episode_steps",
     "OBS_DIM",
     "ACTION_DIM",
     "GOAL_SLICE",
@@ -73,6 +76,11 @@ MAX_EPISODE_STEPS = 500
 OBS_DIM, ACTION_DIM = 39, 4
 GOAL_SLICE = slice(36, 39)
 MUJOCO_STATE_KEY = "mujoco_state"
+#: memory of one env with its own compiled MuJoCo model and data, for the estimates checked before a run
+#: (RSS of 8 more envs, ~21-22 MiB each on reach-v3, drawer-open-v3 and pick-place-v3).
+ENV_BYTES = 22 * 2**20
+#: memory of a worker process (ParallelEnv, a build's pool) before its envs: Python, torch, MuJoCo, Meta-World (~450 MiB RSS).
+PROCESS_BYTES = 450 * 2**20
 #: what a frame depends on: joint positions and velocities, the hand's mocap target, and the
 #: body and site positions Meta-World moves at every reset (objects, goal markers).
 _DATA_FIELDS, _MODEL_FIELDS = ("qpos", "qvel", "mocap_pos", "mocap_quat"), ("body_pos", "site_pos")
@@ -94,6 +102,18 @@ def check_task(task: str) -> str:
     close = difflib.get_close_matches(str(task), TASKS, n=3, cutoff=0.6)
     hint = f"close matches: {', '.join(close)}" if close else "no close match"
     raise ValueError(f"unknown task {task!r}; {hint} (all {len(TASKS)} v3 tasks: pipeline.envs.TASKS)")
+
+
+def check_episode_steps(steps: int, name: str = "max_episode_steps") -> int:
+    """Return ``steps`` if in ``[1, 500]``, else raise a one-line ``ValueError``.
+
+    Meta-World truncates every episode at 500 steps itself (its ``max_path_length``) and refuses
+    a step after that, so a longer time limit fails mid-run.
+    """
+    if not 1 <= steps <= MAX_EPISODE_STEPS:
+        raise ValueError(f"{name} must be in [1, {MAX_EPISODE_STEPS}] (Meta-World ends every episode at "
+                         f"{MAX_EPISODE_STEPS} steps), got {steps}")
+    return steps
 
 
 def _check_goal_index(goal_index: int | None) -> int | None:
@@ -198,6 +218,7 @@ def make_gym_env(
     before stepping.
     """
     check_task(task)
+    check_episode_steps(max_episode_steps)
     env = metaworld.ALL_V3_ENVIRONMENTS[task](render_mode=render_mode)
     env.seed(seed)
     env = gym.wrappers.TimeLimit(env, max_episode_steps)

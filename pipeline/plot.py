@@ -22,12 +22,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 from matplotlib.figure import Figure
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from pipeline.io import write_bytes_atomic
+from pipeline.io import read_config_yaml, write_bytes_atomic
 
 __all__ = ["Run", "Comparison", "read_scalars", "load_runs", "group_runs", "mean_curve", "window_mean", "check_windows", "compare_runs"]
 
@@ -101,17 +100,6 @@ def _find_runs(paths: Sequence[str], runs_glob: str | None) -> list[Path]:
     return sorted(set(runs))
 
 
-def _read_config(run: Path) -> DictConfig:
-    path = run / "config.yaml"
-    try:
-        cfg = OmegaConf.load(path)
-    except (OSError, ValueError, yaml.YAMLError, OmegaConfBaseException) as error:
-        raise ValueError(f"{path} is corrupt: {str(error).strip().splitlines()[0]}") from None
-    if not isinstance(cfg, DictConfig):
-        raise ValueError(f"{path} is corrupt: it holds a {type(cfg).__name__}, not a mapping of config keys")
-    return cfg
-
-
 def _select(cfg: DictConfig, key: str, path: Path):
     try:
         value = OmegaConf.select(cfg, key, default=_ABSENT)
@@ -143,7 +131,7 @@ def load_runs(paths: Sequence[str] = (), runs_glob: str | None = None, *, group_
     """
     runs = []
     for path in _find_runs(paths, runs_glob):
-        cfg = _read_config(path)
+        cfg = read_config_yaml(path / "config.yaml")
         variant = []
         for key in group_by:
             value = _select(cfg, key, path)

@@ -215,10 +215,9 @@ def test_resume_after_interruption_continues_from_the_checkpointed_frame_count(t
 
 
 def test_a_run_dir_of_other_settings_is_refused_before_training(short_run, capsys):
-    with pytest.raises(SystemExit) as exit_info:  # found by the job, which exits with 2 as the CLI does
-        main(["train", *SMALL, f"run_dir={short_run}", "loss.gamma=0.9"])
+    assert main(["train", *SMALL, f"run_dir={short_run}", "loss.gamma=0.9"]) == 2  # with the config, before Hydra
     err = capsys.readouterr().err.strip().splitlines()
-    assert exit_info.value.code == 2 and len(err) == 1
+    assert len(err) == 1
     assert "holds a run with other settings (loss.gamma" in err[0]
     assert read_csv(short_run, "train/lr")[-1][0] == 512  # nothing was trained
 
@@ -292,5 +291,6 @@ def test_a_checkpoint_missing_a_part_of_the_trainer_is_a_one_line_error(tmp_path
     """E.g. a run written before return scaling moved into the Trainer: the error names the checkpoint, no traceback."""
     run_dir = tmp_path / "run"
     train_ppo(small_config(run_dir, "env.normalize_rewards=false", "collector.total_frames=256", "eval.every_frames=0"))
+    (run_dir / "config.yaml").unlink()  # the config check would refuse the other settings first: the checkpoint is under test
     with pytest.raises(ValueError, match=r"cannot resume from .*checkpoint-000000000256: .*return_scaling.*pick another run_dir"):
         make_ppo_trainer(small_config(run_dir, "collector.total_frames=256", "eval.every_frames=0"))

@@ -196,7 +196,7 @@ SMALL = ["train_tasks=[reach-v3]", "valid_tasks=[]", "num_goals=2", "policy_mix.
         (["train_tasks=[reach-v2]"], "unknown task 'reach-v2'"),
         (["num_goals=0"], "num_goals must be in [1, 50], got 0"),
         (["backend=spark"], "backend must be one of process, ray, got 'spark'"),
-        (["policy_mix.random=-1"], "policy_mix['random'] must be >= 0 episodes, got -1"),
+        (["policy_mix.random=-1"], "policy_mix.random must be an integer in [0, 2**63), got -1"),
     ],
 )
 def test_bad_dataset_command_lines_are_one_line_errors(args, message, tmp_path, monkeypatch, capsys):

@@ -46,14 +46,15 @@ from pipeline.data.episodes import (
     STEP_KEYS,
     DatasetError,
     EpisodeDataset,
+    dataset_bytes,
     load_episodes,
-    read_metadata,
 )
 from pipeline.io import write_json_atomic
-from pipeline.envs import MAX_EPISODE_STEPS, BatchedMetaWorldEnv, check_task, goal_variations, make_batched_env, make_gym_env
+from pipeline.envs import (ENV_BYTES, MAX_EPISODE_STEPS, PROCESS_BYTES, BatchedMetaWorldEnv, check_episode_steps, check_task,
+                           goal_variations, make_batched_env, make_gym_env)
 from pipeline.experts import POLICY_LABELS, BehaviourMix, make_behaviour_policy
 
-__all__ = ["ROLLOUT_ENVS", "collect_episodes", "release_env_pool", "shard_plan", "shard_seed"]
+__all__ = ["ROLLOUT_ENVS", "collect_episodes", "collection_bytes", "release_env_pool", "shard_plan", "shard_seed"]
 
 #: The most episodes stepped side by side in one rollout (whole shards, at least one shard), keyed by
 #: whether the rows share one MuJoCo model (:func:`_rows_share_a_model`). Each rollout pays TorchRL's
@@ -62,6 +63,8 @@ __all__ = ["ROLLOUT_ENVS", "collect_episodes", "release_env_pool", "shard_plan",
 #: (shards of 5), timed interleaved in one process: on a shared model one rollout of 52 rows takes ~4%
 #: less time than two (25 + 27); with own models 27 was the best of 10/20/27/36/52 (~5% ahead of 20).
 ROLLOUT_ENVS = {True: 52, False: 27}
+#: memory of a pooled env on the shared model: its MjData only (RSS of 16 more envs, ~1.9 MiB each; own models: ENV_BYTES).
+SHARED_MODEL_ENV_BYTES = 2 * 2**20
 
 _PACKAGES = ("rewardpipe", "torch", "torchrl", "tensordict", "gymnasium", "metaworld", "mujoco", "numpy")
 
@@ -99,6 +102,20 @@ def shard_plan(policy_mix: dict[str, int], num_envs: int) -> list[dict]:
     return plan
 
 
+def collection_bytes(policy_mix: dict[str, int], num_envs: int, num_workers: int, goal_index: int | None,
+                     max_episode_steps: int) -> int:
+    """Memory a collection holds at its widest (an estimate, checked before it starts): one rollout's envs and episodes.
+
+    A rollout steps whole shards of ``num_envs`` episodes, up to :data:`ROLLOUT_ENVS` rows (a bigger
+    shard alone) in one process, or one shard over ``num_workers`` processes; the pool keeps its envs.
+    """
+    episodes, share = sum(int(count) for count in policy_mix.values()), _rows_share_a_model(goal_index)
+    widest = num_envs if num_workers > 1 else max(num_envs, ROLLOUT_ENVS[share])
+    env = SHARED_MODEL_ENV_BYTES if share and num_workers == 1 else ENV_BYTES
+    workers = num_workers * PROCESS_BYTES if num_workers > 1 else 0
+    return min(episodes, widest) * (env + dataset_bytes(1, max_episode_steps)) + workers
+
+
 def _settings(task, policy_mix, seed, num_envs, goal_index, action_noise_std, epsilon, max_episode_steps) -> dict:
     """What determines the data: a resumed collection must match it exactly."""
     return {
@@ -115,7 +132,7 @@ def _settings(task, policy_mix, seed, num_envs, goal_index, action_noise_std, ep
 
 def _open_for_writing(root: Path, settings: dict) -> dict:
     if (root / METADATA).exists():
-        metadata = read_metadata(root)
+        metadata = load_episodes(root).metadata  # the shards done so far are checked before any is added
         differing = [f"{key}: {metadata.get(key)!r} on disk, {value!r} asked" for key, value in settings.items() if metadata.get(key) != value]
         if differing:
             raise DatasetError(f"dataset {root} was collected with other settings ({'; '.join(differing)}); pick another out= or delete it")
@@ -360,6 +377,7 @@ def collect_episodes(
         progress: show a progress bar of episodes.
     """
     check_task(task)
+    check_episode_steps(max_episode_steps)
     plan = shard_plan(policy_mix, num_envs)
     root = Path(out)
     settings = _settings(task, policy_mix, seed, num_envs, goal_index, action_noise_std, epsilon, max_episode_steps)

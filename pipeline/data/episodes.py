@@ -8,7 +8,7 @@ A dataset is a folder::
 Each shard is written under a temporary name and renamed into place, and
 ``metadata.json`` is replaced atomically after it, so a shard listed in the metadata
 is complete. Loading memory-maps the shards (nothing is read until used) after
-checking the schema, the listed shards and every file's size.
+checking the schema, the listed shards, every file's size and that no shard holds a pickle.
 """
 from __future__ import annotations
 
@@ -22,9 +22,13 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
+from pipeline.io import refuse_pickles
+
 __all__ = [
     "SCHEMA_VERSION",
     "STEP_KEYS",
+    "STEP_BYTES",
+    "dataset_bytes",
     "DatasetError",
     "EpisodeDataset",
     "load_episodes",
@@ -51,6 +55,19 @@ STEP_KEYS: dict[Any, tuple[tuple[int, ...], torch.dtype]] = {
 }
 
 
+def _key_bytes(shape: tuple[int, ...], dtype: torch.dtype) -> int:
+    return math.prod(shape) * torch.empty((), dtype=dtype).element_size()
+
+
+#: bytes of one stored step: every key of :data:`STEP_KEYS`, one memmap file each.
+STEP_BYTES = sum(_key_bytes(shape, dtype) for shape, dtype in STEP_KEYS.values())
+
+
+def dataset_bytes(episodes: int, steps: int) -> int:
+    """The size of ``episodes`` episodes of ``steps`` steps: on disk, and in memory once read whole (``episodes()``)."""
+    return episodes * steps * STEP_BYTES
+
+
 class DatasetError(ValueError):
     """A dataset on disk that is missing, corrupt, truncated or of another schema."""
 
@@ -74,7 +91,7 @@ def _check_file_sizes(path: Path, episodes: int, steps: int) -> None:
     for key, (shape, dtype) in STEP_KEYS.items():
         name = key if isinstance(key, str) else "/".join(key)
         file = path / f"{name}.memmap"
-        expected = episodes * steps * math.prod(shape) * torch.empty((), dtype=dtype).element_size()
+        expected = episodes * steps * _key_bytes(shape, dtype)
         if not file.is_file():
             raise DatasetError(f"corrupt shard {path}: {file.relative_to(path)} is missing")
         actual = file.stat().st_size
@@ -83,9 +100,10 @@ def _check_file_sizes(path: Path, episodes: int, steps: int) -> None:
 
 
 def _load_shard(path: Path, episodes: int, steps: int) -> TensorDict:
+    refuse_pickles(path)
     _check_file_sizes(path, episodes, steps)
     try:
-        shard = TensorDict.load_memmap(path)
+        shard = TensorDict.load_memmap(path, allow_pickle=False)
     except Exception as error:  # tensordict raises several types on a damaged folder
         raise DatasetError(f"corrupt shard {path}: {type(error).__name__}: {_first_line(error)}") from None
     if tuple(shard.batch_size) != (episodes, steps):

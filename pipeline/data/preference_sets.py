@@ -54,9 +54,9 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
-from pipeline.data.collect import collect_episodes, release_env_pool, shard_plan
+from pipeline.data.collect import collect_episodes, collection_bytes, release_env_pool, shard_plan
 from pipeline.data.episodes import DatasetError, load_episodes
-from pipeline.envs import MAX_EPISODE_STEPS, NUM_GOALS, check_task
+from pipeline.envs import MAX_EPISODE_STEPS, NUM_GOALS, PROCESS_BYTES, check_episode_steps, check_task
 from pipeline.io import write_json_atomic
 from pipeline.preferences.segments import HS22_DISCOUNT
 
@@ -158,9 +158,9 @@ class PreferenceSetRecipe:
             raise ValueError("a preference set needs at least one task in train_tasks or valid_tasks")
         if not 1 <= self.num_goals <= NUM_GOALS:
             raise ValueError(f"num_goals must be in [1, {NUM_GOALS}], got {self.num_goals}")
-        for name in ("num_envs", "max_episode_steps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {self.num_envs}")
+        check_episode_steps(self.max_episode_steps)
         for name in ("policy_mix", "prior_policy_mix"):
             mix = {str(label): int(count) for label, count in getattr(self, name).items()}
             shard_plan(mix, self.num_envs)  # checks labels and counts
@@ -248,6 +248,13 @@ class GoalShard:
     @property
     def num_episodes(self) -> int:
         return sum(self.policy_mix.values())
+
+
+def build_bytes(shards: Sequence[GoalShard], num_workers: int) -> int:
+    """Memory a build holds at its widest (an estimate, checked before it starts): each worker (a process when there
+    are several) collecting its widest goal shard on envs it keeps."""
+    widest = max(collection_bytes(shard.policy_mix, shard.num_envs, 1, shard.goal, shard.max_episode_steps) for shard in shards)
+    return num_workers * (widest + (PROCESS_BYTES if num_workers > 1 else 0))
 
 
 def _folder_bytes(path: Path) -> int:

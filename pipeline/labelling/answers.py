@@ -67,9 +67,19 @@ class Answer:
 
 
 def _parse(path: Path, data: bytes) -> tuple[list[Answer], int]:
-    """The answers of ``data`` and the length of its complete lines (a partial last line is not counted)."""
+    """The answers of ``data`` and the length of its complete lines (a partial last line is not counted).
+
+    A partial last line is the start of a JSON object, as a cut write leaves it; other bytes (another
+    file given as answers, a pickle) are refused in one line rather than cut off.
+    """
     answers, end = [], data.rfind(b"\n") + 1
-    for number, line in enumerate(data[:end].decode().splitlines(), start=1):
+    if data[end:].strip() and not data[end:].lstrip().startswith(b"{"):
+        raise ValueError(f"{path} is not an answers file: its last line is not a JSON record")
+    try:
+        text = data[:end].decode()
+    except UnicodeDecodeError as error:
+        raise ValueError(f"{path} is not an answers file (not UTF-8 text: {error})") from None
+    for number, line in enumerate(text.splitlines(), start=1):
         if line.strip():
             try:
                 answers.append(Answer.from_json(line))

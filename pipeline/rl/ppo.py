@@ -53,8 +53,9 @@ from torchrl.record import PixelRenderTransform, VideoRecorder
 from torchrl.record.loggers import Logger
 from torchrl.trainers import DefaultOptimizationStepper, LRSchedulerHook, Trainer
 
-from pipeline.envs import make_batched_env, make_env, make_multitask_env
-from pipeline.io import write_bytes_atomic
+from pipeline.data.episodes import dataset_bytes
+from pipeline.envs import ENV_BYTES, MAX_EPISODE_STEPS, PROCESS_BYTES, make_batched_env, make_env, make_multitask_env
+from pipeline.io import read_config_yaml, write_bytes_atomic
 from pipeline.rl.hooks import (
     EpisodeStats,
     Evaluation,
@@ -62,17 +63,40 @@ from pipeline.rl.hooks import (
     OptimizationStats,
     ReplayBufferHook,
     make_logger,
+    refuse_unsafe_checkpoint,
     resume,
 )
 from pipeline.rl.models import RunningNorm, make_actor, make_critic
 from pipeline.rl.rewards import CollectedBatches, ReturnScaling, make_reward_transform
 from transforms import TaskOneHot
 
-__all__ = ["run_tasks", "make_ppo_env", "make_ppo_reward", "estimate_advantages", "loss_inputs", "make_ppo_trainer", "train_ppo"]
+__all__ = ["check_run_dir", "write_run_config", "envs_and_batch_bytes", "memory_bytes", "run_tasks", "make_ppo_env", "make_ppo_reward", "estimate_advantages", "loss_inputs", "make_ppo_trainer", "train_ppo"]
 
 SHAPED_REWARD_KEY = ("next", "shaped_reward")  # a subgoal run's reward before return scaling
 EVAL_SEED_OFFSET = 10_000  # evaluation envs draw other goals than the training envs
 RESUMABLE_KEYS = {"progress", "collector.total_frames"}  # may change when a run resumes
+#: memory of one collected frame with what training adds to it (GAE's outputs, the minibatch buffer's copy):
+#: ~450 B collected on reach-v3 (with or without a subgoal reward), counted twice.
+FRAME_BYTES = 1024
+
+
+def envs_and_batch_bytes(cfg) -> int:
+    """Memory of a run's envs (training, and evaluation's when it evaluates; their worker processes) and of one batch."""
+    evaluates = bool(cfg.eval.every_frames)
+    envs = cfg.env.num_envs + (cfg.eval.num_episodes if evaluates else 0)
+    workers = cfg.env.num_workers * (1 + evaluates) if cfg.env.num_workers > 1 else 0
+    return envs * ENV_BYTES + workers * PROCESS_BYTES + cfg.collector.frames_per_batch * FRAME_BYTES
+
+
+def memory_bytes(cfg) -> int:
+    """What a PPO run holds at once (an estimate, checked before it starts): envs, a batch, and the demos a
+    subgoal reward's planner reads whole (``num_demos`` per demo task, or per task of the run)."""
+    planner = cfg.reward.planner
+    demos = 0
+    if cfg.reward.kind == "subgoal" and not (planner.kind == "sequence_model" and planner.path):
+        tasks = run_tasks(cfg.env)
+        demos = planner.num_demos * len(planner.demo_tasks or ([tasks] if isinstance(tasks, str) else tasks))
+    return envs_and_batch_bytes(cfg) + dataset_bytes(demos, MAX_EPISODE_STEPS)
 
 
 def run_tasks(env_cfg) -> str | list[str]:
@@ -266,20 +290,30 @@ def _flat(tree: dict, prefix: str = "") -> dict:
     return flat
 
 
-def _claim_run_dir(cfg) -> None:
-    """Write ``config.yaml`` in a new run dir; refuse one holding a run of other settings."""
+def check_run_dir(cfg) -> None:
+    """One-line ``ValueError`` for a run dir whose ``config.yaml`` is unreadable or holds other settings, or
+    whose newest checkpoint holds a pickle.
+
+    The config schemas call it, so a run that cannot resume is refused before Hydra writes to the run dir.
+    """
+    refuse_unsafe_checkpoint(Path(cfg.run_dir) / "checkpoints")
     path = Path(cfg.run_dir) / "config.yaml"
-    resolved = OmegaConf.structured(cfg)
-    if path.exists():
-        saved, current = _flat(OmegaConf.to_container(OmegaConf.load(path))), _flat(OmegaConf.to_container(resolved))
-        changed = sorted(k for k in saved.keys() | current.keys() if saved.get(k) != current.get(k))
-        changed = [key for key in changed if key not in RESUMABLE_KEYS]
-        if changed:
-            raise ValueError(
-                f"{cfg.run_dir} holds a run with other settings ({', '.join(changed)}); "
-                "resume it with those or pick another run_dir"
-            )
-    write_bytes_atomic(path, OmegaConf.to_yaml(resolved).encode())
+    if not path.exists():
+        return
+    saved = _flat(OmegaConf.to_container(read_config_yaml(path)))
+    current = _flat(OmegaConf.to_container(OmegaConf.structured(cfg)))
+    changed = sorted(k for k in saved.keys() | current.keys() if saved.get(k) != current.get(k))
+    changed = [key for key in changed if key not in RESUMABLE_KEYS]
+    if changed:
+        raise ValueError(
+            f"{cfg.run_dir} holds a run with other settings ({', '.join(changed)}); "
+            "resume it with those or pick another run_dir"
+        )
+
+
+def write_run_config(cfg) -> None:
+    """Write the resolved ``config.yaml`` once the trainer is built: a run that cannot resume leaves the old one."""
+    write_bytes_atomic(Path(cfg.run_dir) / "config.yaml", OmegaConf.to_yaml(OmegaConf.structured(cfg)).encode())
 
 
 def train_ppo(cfg) -> Trainer:
@@ -288,8 +322,9 @@ def train_ppo(cfg) -> Trainer:
     SIGINT/SIGTERM stop it after the current batch with a checkpoint, so that the same
     call resumes it.
     """
-    _claim_run_dir(cfg)
+    check_run_dir(cfg)
     trainer = make_ppo_trainer(cfg)
+    write_run_config(cfg)
     with trainer.stop_on_signal():
         trainer.train()
     return trainer

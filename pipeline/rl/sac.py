@@ -50,15 +50,15 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
-from pipeline.envs import MUJOCO_STATE_KEY, make_batched_env
+from pipeline.envs import ACTION_DIM, MUJOCO_STATE_KEY, OBS_DIM, make_batched_env
 from pipeline.rl.feedback import EpisodeIndex, FeedbackHook, StateEntropyReward
 from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, ReplayBufferHook, make_logger, resume
 from pipeline.rl.models import ACTIVATIONS
-from pipeline.rl.ppo import EVAL_SEED_OFFSET, _claim_run_dir
+from pipeline.rl.ppo import EVAL_SEED_OFFSET, check_run_dir, envs_and_batch_bytes, write_run_config
 from pipeline.rl.rewards import CollectedBatches, make_reward_transform
 from transforms import PreferenceReward
 
-__all__ = ["records_state", "make_sac_env", "make_sac_reward", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "BUFFER_KEYS", "SafeReplayBuffer"]
+__all__ = ["records_state", "make_sac_env", "make_sac_reward", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "BUFFER_KEYS", "TRANSITION_BYTES", "memory_bytes", "SafeReplayBuffer"]
 
 #: what the buffer stores: the loss's inputs, the env's reward, and what segments need
 #: (``episode`` and ``step_count``, so a segment never crosses an episode boundary).
@@ -66,6 +66,14 @@ BUFFER_KEYS = (
     "observation", "action", "step_count", "episode",
     ("next", "observation"), ("next", "reward"), ("next", "env_reward"), ("next", "done"), ("next", "terminated"),
 )
+#: bytes of one stored transition: float32 observations (2 x 39), action (4), reward and env reward; int64
+#: step_count, episode and the storage's index; bool done and terminated (MuJoCo states of a person's feedback not counted).
+TRANSITION_BYTES = 4 * (2 * OBS_DIM + ACTION_DIM + 2) + 8 * 3 + 2
+
+
+def memory_bytes(cfg) -> int:
+    """What a SAC run holds at once (an estimate, checked before it starts): envs, a batch and a full replay buffer."""
+    return envs_and_batch_bytes(cfg) + cfg.buffer.capacity * TRANSITION_BYTES
 
 
 class SafeReplayBuffer(TensorDictReplayBuffer):
@@ -256,8 +264,9 @@ def train_sac(cfg) -> Trainer:
 
     SIGINT/SIGTERM stop it after the current batch with a checkpoint, so that the same call resumes it.
     """
-    _claim_run_dir(cfg)
+    check_run_dir(cfg)
     trainer = make_sac_trainer(cfg)
+    write_run_config(cfg)
     with trainer.stop_on_signal():
         trainer.train()
     return trainer
