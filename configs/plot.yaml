@@ -12,6 +12,8 @@ metrics: [eval/success_rate, train/episode_return]  # logs/scalars/<metric>.csv 
 windows: [[40000, 50000], [140000, 154000]]  # frame ranges [start, end] (ends included) averaged in the table: early, late
 out: figures/comparison   # <metric with / -> _>.png and .pdf, table.csv (replaced atomically), hydra/
 title: null               # title of every figure (null: none)
+baseline: null            # a variant (group_by values joined by ' / ', e.g. vanilla) the others are tested against:
+                          # Welch's t-test over the seeds' window means, p_welch in table.csv (null: no test)
 
 hydra:
   job:

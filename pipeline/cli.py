@@ -125,7 +125,7 @@ def _run_plot(cfg) -> None:
     from pipeline.plot import compare_runs, group_runs, load_runs
 
     runs = load_runs(cfg.runs, cfg.runs_glob, group_by=cfg.group_by, metrics=cfg.metrics)
-    comparison = compare_runs(runs, cfg.group_by, cfg.metrics, cfg.windows, cfg.out, cfg.title)
+    comparison = compare_runs(runs, cfg.group_by, cfg.metrics, cfg.windows, cfg.out, cfg.title, cfg.baseline)
     print(comparison.markdown)
     print(f"compared {len(runs)} run(s) in {len(group_runs(runs))} variant(s): figures and table.csv in {cfg.out}")
 

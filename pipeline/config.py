@@ -273,6 +273,10 @@ class RewardConfig:
                 )
         if self.planner.horizon > MAX_EPISODE_STEPS:
             raise ValueError(f"reward.planner.horizon={self.planner.horizon} must be < the demos' {MAX_EPISODE_STEPS + 1} states")
+        if self.kind == "subgoal" and self.subgoal.distance == "progress" and (
+                self.planner.kind != "retrieval" or self.planner.history_length != 1):
+            raise ValueError("reward.subgoal.distance=progress needs reward.planner.kind=retrieval and history_length=1, "
+                             f"got {self.planner.kind} with history_length={self.planner.history_length}")
 
 
 @dataclass
@@ -952,15 +956,19 @@ class PlotConfig:
     windows: List[List[int]] = MISSING
     out: str = MISSING
     title: Optional[str] = None
+    baseline: Optional[str] = None
 
     def __post_init__(self):
-        from pipeline.plot import check_windows, load_runs
+        from pipeline.plot import check_windows, group_runs, load_runs
 
         for name in ("group_by", "metrics"):
             if not getattr(self, name):
                 raise ValueError(f"{name} must name at least one entry, got []")
         check_windows(self.windows)
-        load_runs(self.runs, self.runs_glob, group_by=self.group_by, metrics=self.metrics)  # every run error before work
+        runs = load_runs(self.runs, self.runs_glob, group_by=self.group_by, metrics=self.metrics)  # every run error before work
+        variants = [" / ".join(variant) for variant in group_runs(runs)]
+        if self.baseline is not None and self.baseline not in variants:
+            raise ValueError(f"baseline={self.baseline!r} is none of the variants: {', '.join(variants)}")
 
 
 @dataclass

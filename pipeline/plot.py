@@ -28,7 +28,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from pipeline.io import read_config_yaml, write_bytes_atomic
 
-__all__ = ["Run", "Comparison", "read_scalars", "load_runs", "group_runs", "mean_curve", "window_mean", "check_windows", "compare_runs"]
+__all__ = ["Run", "Comparison", "read_scalars", "load_runs", "group_runs", "mean_curve", "window_mean", "check_windows", "welch_p", "save_figure", "compare_runs"]
 
 _ABSENT = object()  # OmegaConf.select's answer for a key the config does not have
 
@@ -206,18 +206,53 @@ def _seeds(count: int) -> str:
     return f"{count} seed" if count == 1 else f"{count} seeds"
 
 
-def _window_rows(groups, group_by, metrics, windows) -> list[dict]:
-    """Rows of ``table.csv``: per variant, metric and window, mean and std over the seeds that logged in it."""
+def welch_p(values: Sequence[float], baseline: Sequence[float]) -> float | None:
+    """Two-sided p-value of Welch's t-test (unequal variances) that ``values`` and ``baseline`` share a mean.
+
+    ``None`` with fewer than two values on a side; 1.0 when both sides are constant and equal.
+
+    Examples:
+        >>> round(welch_p([0.9, 1.0, 0.8, 0.95, 0.85], [0.1, 0.0, 0.2, 0.05, 0.15]), 6)
+        0.0
+        >>> welch_p([0.5, 0.5], [0.5, 0.5])
+        1.0
+    """
+    if len(values) < 2 or len(baseline) < 2:
+        return None
+    if np.ptp(values) == 0 and np.ptp(baseline) == 0:
+        return 1.0 if values[0] == baseline[0] else 0.0
+    from scipy.stats import ttest_ind  # scipy comes with metaworld
+
+    return float(ttest_ind(values, baseline, equal_var=False).pvalue)
+
+
+def _label(variant: Sequence[str]) -> str:
+    return " / ".join(variant)
+
+
+def _window_rows(groups, group_by, metrics, windows, baseline: str | None = None) -> list[dict]:
+    """Rows of ``table.csv``: per variant, metric and window, mean and std over the seeds that logged in it,
+    and with a ``baseline`` variant Welch's p-value against its seeds' window means (``p_welch``)."""
+    def window_means(runs, metric, window):
+        return [mean for mean in (window_mean(*run.curves[metric], window) for run in runs) if mean is not None]
+
+    if baseline is not None and baseline not in {_label(variant) for variant in groups}:
+        raise ValueError(f"baseline {baseline!r} is none of the variants: {', '.join(_label(v) for v in groups)}")
+    base_runs = next((runs for variant, runs in groups.items() if _label(variant) == baseline), None)
     rows = []
     for variant, runs in groups.items():
         for metric in metrics:
             for window in windows:
-                means = [mean for mean in (window_mean(*run.curves[metric], window) for run in runs) if mean is not None]
-                rows.append({
+                means = window_means(runs, metric, window)
+                row = {
                     **dict(zip(group_by, variant)), "seeds": len(runs), "metric": metric,
                     "window_start": window[0], "window_end": window[1], "window_seeds": len(means),
                     "mean": float(np.mean(means)) if means else None, "std": float(np.std(means)) if means else None,
-                })
+                }
+                if base_runs is not None:
+                    is_base = _label(variant) == baseline
+                    row["p_welch"] = None if is_base else welch_p(means, window_means(base_runs, metric, window))
+                rows.append(row)
     return rows
 
 
@@ -233,7 +268,8 @@ def _markdown(rows: list[dict], group_by, metrics, windows) -> str:
                 cells.append("n/a")
             else:
                 partial = f" ({row['window_seeds']}/{row['seeds']} seeds)" if row["window_seeds"] < row["seeds"] else ""
-                cells.append(f"{row['mean']:.2f} ± {row['std']:.2f}{partial}")
+                test = f" (p={row['p_welch']:.3f})" if row.get("p_welch") is not None else ""
+                cells.append(f"{row['mean']:.2f} ± {row['std']:.2f}{partial}{test}")
         label = " / ".join(str(row[key]) for key in group_by)
         lines.append("| " + " | ".join([label, str(row["seeds"]), *cells]) + " |")
     return "\n".join(lines)
@@ -244,7 +280,7 @@ def _figure(groups, metric: str, group_by, title: str | None) -> Figure:
     axes = figure.add_subplot()
     for variant, runs in groups.items():
         frames, mean, std = mean_curve([run.curves[metric] for run in runs])
-        (line,) = axes.plot(frames, mean, label=f"{' / '.join(variant)} ({_seeds(len(runs))})")
+        (line,) = axes.plot(frames, mean, label=f"{_label(variant)} ({_seeds(len(runs))})")
         axes.fill_between(frames, mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)
     axes.set(xlabel="frames", ylabel=metric, title=title)
     axes.grid(alpha=0.3)
@@ -252,9 +288,20 @@ def _figure(groups, metric: str, group_by, title: str | None) -> Figure:
     return figure
 
 
+def save_figure(figure: Figure, path: Path) -> list[Path]:
+    """Write ``figure`` as ``path.png`` and ``path.pdf``, atomically; the files written."""
+    files = []
+    for fmt in ("png", "pdf"):
+        buffer = io.BytesIO()
+        # no CreationDate: the same runs give the same PDF bytes, so a committed figure changes only with its data
+        figure.savefig(buffer, format=fmt, dpi=150, metadata={"CreationDate": None} if fmt == "pdf" else None)
+        files.append(write_bytes_atomic(path.with_name(f"{path.name}.{fmt}"), buffer.getvalue()))
+    return files
+
+
 def compare_runs(
     runs: Sequence[Run], group_by: Sequence[str], metrics: Sequence[str], windows: Sequence[Sequence[int]],
-    out: str | Path, title: str | None = None,
+    out: str | Path, title: str | None = None, baseline: str | None = None,
 ) -> Comparison:
     """Write ``<out>/<metric>.png`` and ``.pdf`` (``/`` -> ``_``) per metric and ``<out>/table.csv``.
 
@@ -265,6 +312,9 @@ def compare_runs(
         windows (sequence of [start, end]): frame ranges averaged in the table, ends included.
         out (str or Path): the folder written; existing files are replaced atomically.
         title (str, optional): the figures' title. Defaults to none.
+        baseline (str, optional): a variant (its ``group_by`` values joined by `` / ``) that every other
+            is tested against: Welch's t-test over the seeds' window means, ``p_welch`` in the table
+            and ``(p=...)`` in its Markdown. Defaults to none.
     """
     windows = check_windows(windows)
     if not runs:
@@ -275,13 +325,8 @@ def compare_runs(
     out, groups = Path(out), group_runs(runs)
     files = []
     for metric in metrics:
-        figure = _figure(groups, metric, group_by, title)
-        for fmt in ("png", "pdf"):
-            buffer = io.BytesIO()
-            # no CreationDate: the same runs give the same PDF bytes, so a committed figure changes only with its data
-            figure.savefig(buffer, format=fmt, dpi=150, metadata={"CreationDate": None} if fmt == "pdf" else None)
-            files.append(write_bytes_atomic(out / f"{metric.replace('/', '_')}.{fmt}", buffer.getvalue()))
-    rows = _window_rows(groups, group_by, metrics, windows)
+        files += save_figure(_figure(groups, metric, group_by, title), out / metric.replace("/", "_"))
+    rows = _window_rows(groups, group_by, metrics, windows, baseline)
     table = io.StringIO()
     writer = csv.DictWriter(table, fieldnames=list(rows[0]), lineterminator="\n")
     writer.writeheader()

@@ -74,7 +74,7 @@ def test_bad_multitask_env_arguments(kwargs, message):
 
 
 def test_rewards_come_from_each_rows_task_planner(ppo_env):
-    (batches,) = ppo_env.reward
+    batches, _ = ppo_env.reward  # the subgoal reward, then its copy for train/shaped_return
     reward = batches.transform
     assert isinstance(reward, SubgoalReward)
     planners = reward.planner.planners

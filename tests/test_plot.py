@@ -182,6 +182,7 @@ def test_plot_command(comparison_runs, tmp_path, monkeypatch, capsys):
         ("metrics=[eval/return]", "has no metric 'eval/return'"),
         ("windows=[[10,5]]", "windows must be [start, end] frame pairs with 0 <= start < end, got [10, 5]"),
         ("metrics=[]", "metrics must name at least one entry, got []"),
+        ("baseline=vanila", "baseline='vanila' is none of the variants: env / retrieval"),
     ],
 )
 def test_plot_command_errors_are_one_line_before_work(override, message, comparison_runs, tmp_path, monkeypatch, capsys):
@@ -191,3 +192,20 @@ def test_plot_command_errors_are_one_line_before_work(override, message, compari
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("rewardpipe plot: error: ") and message in err, err
     assert not out.exists()
+
+
+def test_a_baseline_variant_gets_welch_p_values_against_its_seeds(tmp_path):
+    from scipy.stats import ttest_ind
+
+    root, early = tmp_path / "runs", {"vanilla": [0.0, 0.25, 0.0], "shaped": [0.5, 0.75, 1.0]}
+    for kind, values in early.items():
+        for seed, value in enumerate(values, 1):
+            make_run(root, f"{kind}-s{seed}", kind=kind, seed=seed, metrics={"eval/success_rate": [(40000, value), (50000, value)]})
+    runs = load_runs(runs_glob=f"{root}/*", group_by=["reward.kind"], metrics=["eval/success_rate"])
+    comparison = compare_runs(runs, ["reward.kind"], ["eval/success_rate"], [[40000, 50000]], tmp_path / "out", baseline="vanilla")
+    by_kind = {row["reward.kind"]: row for row in comparison.rows}
+    assert by_kind["vanilla"]["p_welch"] is None
+    expected = ttest_ind(early["shaped"], early["vanilla"], equal_var=False).pvalue
+    assert by_kind["shaped"]["p_welch"] == pytest.approx(expected) and expected < 0.05
+    assert f"| shaped | 3 | 0.75 ± 0.20 (p={expected:.3f}) |" in comparison.markdown
+    assert "p_welch" in (tmp_path / "out" / "table.csv").read_text().splitlines()[0]

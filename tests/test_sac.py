@@ -9,11 +9,12 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.data import Bounded
 from torchrl.modules import ValueOperator
+from torchrl.objectives import SACLoss
 
 from pipeline.cli import check_command_line, main
 from pipeline.config import TrainPPOConfig, TrainSACConfig
 from pipeline.rewards import RewardEnsemble
-from pipeline.rl.sac import make_sac_actor, make_sac_loss, make_sac_trainer, train_sac
+from pipeline.rl.sac import make_sac_actor, make_sac_loss, make_sac_qvalue, make_sac_trainer, train_sac
 
 # Two envs of 100-step episodes, 100 frames per batch, 20 updates of 32 after 100 random frames, 16-16 nets.
 SMALL = [
@@ -34,24 +35,16 @@ def read_csv(run_dir: Path, metric: str) -> list[tuple[int, float]]:
     return [(int(frames), float(value)) for frames, value in (row.split(",") for row in rows)]
 
 
-# ---------------------------------------------------------------- the TD target
-class ConstantQ(nn.Module):
-    """Q(s, a) = c everywhere (no ``reset_parameters``, so SACLoss's critic copies keep c)."""
-
-    def __init__(self, c: float):
-        super().__init__()
-        self.c = nn.Parameter(torch.tensor([c]))
-
-    def forward(self, observation, action):
-        return self.c.expand(*observation.shape[:-1], 1)
-
-
+# ---------------------------------------------------------------- the loss
 def test_td_target_bootstraps_on_truncation_not_on_termination():
     spec = Bounded(-1.0, 1.0, shape=(4,))
     actor = make_sac_actor(3, spec, [8])
-    qvalue = ValueOperator(ConstantQ(3.0), in_keys=["observation", "action"], out_keys=["state_action_value"])
-    # alpha ~ 0: V(s') = min_i Q_i(s', a') = 3 whatever a'
+    qvalue = make_sac_qvalue(3, 4, [8])
+    # alpha ~ 0: V(s') = min_i Q_i(s', a') = 3 whatever a', with both critics and their targets constant 3
     loss = make_sac_loss(actor, qvalue, spec, gamma=0.9, alpha_init=1e-9, fixed_alpha=True)
+    for params in (loss.qvalue_network_params, loss.target_qvalue_network_params):
+        params["module", "2", "weight"].data.zero_()  # the output layer of the 8-unit MLP
+        params["module", "2", "bias"].data.fill_(3.0)
     column = lambda *values: torch.tensor(values).view(-1, 1)  # noqa: E731
     batch = TensorDict(
         observation=torch.zeros(2, 3), action=torch.zeros(2, 4),
@@ -63,6 +56,49 @@ def test_td_target_bootstraps_on_truncation_not_on_termination():
     )
     # truncated: target 1 + 0.9 * 3 = 3.7, error 0.49; terminated: target 1, error 4; two critics, batch mean
     assert loss(batch)["loss_qvalue"].item() == pytest.approx(2 * (0.49 + 4.0) / 2, abs=1e-5)
+
+
+def test_lean_loss_gives_torchrls_sac_losses_and_gradients():
+    spec = Bounded(-1.0, 1.0, shape=(4,))
+    torch.manual_seed(0)
+    actor, qvalue = make_sac_actor(39, spec, [32, 32]), make_sac_qvalue(39, 4, [32, 32])
+    lean = make_sac_loss(actor, qvalue, spec, gamma=0.99, alpha_init=0.1)
+    reference = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=0.1,
+                        target_entropy="auto", action_spec=spec)
+    reference.make_value_estimator(gamma=0.99)
+    reference.load_state_dict(lean.state_dict())
+    batch = TensorDict(
+        observation=torch.randn(64, 39), action=torch.rand(64, 4) * 2 - 1,
+        next=TensorDict(observation=torch.randn(64, 39), reward=torch.randn(64, 1),
+                        done=torch.rand(64, 1) < 0.2, terminated=torch.rand(64, 1) < 0.1, batch_size=[64]),
+        batch_size=[64],
+    )
+    losses = {}
+    for name, loss in (("lean", lean), ("reference", reference)):
+        torch.manual_seed(1)  # the same noise, drawn in the same order
+        out = loss(batch.clone())
+        total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+        losses[name] = (out, torch.autograd.grad(total, list(loss.parameters())))
+    (lean_out, lean_grads), (ref_out, ref_grads) = losses["lean"], losses["reference"]
+    for key in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"):
+        assert lean_out[key].item() == pytest.approx(ref_out[key].item(), rel=1e-5, abs=1e-6), key
+    for lean_grad, ref_grad in zip(lean_grads, ref_grads, strict=True):
+        torch.testing.assert_close(lean_grad, ref_grad, rtol=1e-4, atol=1e-6)
+
+
+def test_lean_loss_refuses_a_critic_it_cannot_batch():
+    class ConstantQ(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.c = nn.Parameter(torch.tensor([3.0]))
+
+        def forward(self, observation, action):
+            return self.c.expand(*observation.shape[:-1], 1)
+
+    spec = Bounded(-1.0, 1.0, shape=(4,))
+    qvalue = ValueOperator(ConstantQ(), in_keys=["observation", "action"], out_keys=["state_action_value"])
+    with pytest.raises(ValueError, match="sequence of nn.Linear layers"):
+        make_sac_loss(make_sac_actor(3, spec, [8]), qvalue, spec, gamma=0.9, alpha_init=0.1)
 
 
 # ---------------------------------------------------------------- short runs

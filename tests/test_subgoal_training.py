@@ -96,10 +96,12 @@ def test_short_subgoal_run_logs_the_env_return(demos_root, tmp_path):
         ("reward.planner.horizon=600", "reward.planner.horizon=600 must be < the demos' 501 states"),
         ("reward.planner.demo_tasks=[door-opn-v3]", "unknown task 'door-opn-v3'"),
         ("reward.subgoal.dims=[0,39]", "reward.subgoal.dims must index the 39 observation dims"),
+        ("reward.subgoal.distance=progress reward.planner.kind=mean_path",
+         "reward.subgoal.distance=progress needs reward.planner.kind=retrieval and history_length=1, got mean_path"),
     ],
 )
 def test_bad_subgoal_config_is_one_line_before_training(override, message, tmp_path, capsys):
-    assert main(["train", f"run_dir={tmp_path / 'run'}", "reward.kind=subgoal", override]) == 2
+    assert main(["train", f"run_dir={tmp_path / 'run'}", "reward.kind=subgoal", *override.split()]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
     assert not (tmp_path / "run").exists()

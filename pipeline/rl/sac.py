@@ -15,8 +15,8 @@ Where it departs from PEBBLE, and why:
 - Meta-World ends episodes only by truncation (500 steps); the TD target zeroes the
   bootstrap only on ``terminated``, never set, so every step bootstraps from the next
   state's value, the last step of an episode included.
-- One Adam over actor, critics and ``log_alpha``, stepped on the summed losses: SACLoss
-  detaches what each loss must not move (critics in the actor loss, the policy in the
+- One Adam over actor, critics and ``log_alpha``, stepped on the summed losses: the loss
+  (:class:`~pipeline.rl.sac_loss.LeanSACLoss`, SACLoss's math on plain tensors) detaches what each loss must not move (critics in the actor loss, the policy in the
   temperature loss), so this is the same update as three optimisers at one learning rate.
 
 The reward is the env's (``reward.kind: env``) or a learned one (``preference``:
@@ -47,7 +47,7 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 from torchrl.envs import TransformedEnv
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
-from torchrl.objectives import SACLoss, SoftUpdate
+from torchrl.objectives import SoftUpdate
 from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
 from pipeline.envs import ACTION_DIM, MUJOCO_STATE_KEY, OBS_DIM, make_batched_env
@@ -56,6 +56,7 @@ from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, Repla
 from pipeline.rl.models import ACTIVATIONS
 from pipeline.rl.ppo import EVAL_SEED_OFFSET, check_run_dir, envs_and_batch_bytes, write_run_config
 from pipeline.rl.rewards import CollectedBatches, make_reward_transform
+from pipeline.rl.sac_loss import LeanSACLoss
 from transforms import PreferenceReward
 
 __all__ = ["records_state", "make_sac_env", "make_sac_reward", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "BUFFER_KEYS", "TRANSITION_BYTES", "memory_bytes", "SafeReplayBuffer"]
@@ -162,13 +163,13 @@ def make_sac_loss(
     alpha_init: float,
     target_entropy: float | None = None,
     fixed_alpha: bool = False,
-) -> SACLoss:
+) -> LeanSACLoss:
     """Clipped double-Q SAC (two critics, target copies) with a TD(0) target that bootstraps unless ``terminated``.
 
     ``target_entropy=None`` is ``-action_dim``. The squared TD error is summed over the two
     critics and averaged over the minibatch (TorchRL's ``l2``).
     """
-    loss = SACLoss(
+    loss = LeanSACLoss(
         actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=alpha_init, fixed_alpha=fixed_alpha,
         target_entropy="auto" if target_entropy is None else target_entropy, action_spec=action_spec,
     )
