@@ -60,6 +60,49 @@ class Actor(nn.Module):
         return action, normal_log_prob - log_det
 
 
+class PlainSAC:
+    """The networks, their three Adam optimisers and CleanRL's update, on plain tensors."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], lr: float, alpha_init: float, gamma: float, tau: float):
+        self.actor = Actor(obs_dim, act_dim, hidden)
+        self.q1, self.q2 = mlp([obs_dim + act_dim, *hidden, 1]), mlp([obs_dim + act_dim, *hidden, 1])
+        self.q1_target, self.q2_target = mlp([obs_dim + act_dim, *hidden, 1]), mlp([obs_dim + act_dim, *hidden, 1])
+        self.q1_target.load_state_dict(self.q1.state_dict())
+        self.q2_target.load_state_dict(self.q2.state_dict())
+        self.log_alpha = torch.tensor([np.log(alpha_init)], dtype=torch.float32, requires_grad=True)
+        self.target_entropy, self.gamma, self.tau = -float(act_dim), gamma, tau
+        self.q_optim = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=lr)
+        self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=lr)
+        self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=lr)
+
+    def update(self, o: torch.Tensor, a: torch.Tensor, r: torch.Tensor, o2: torch.Tensor) -> None:
+        """One update on a minibatch of transitions (Meta-World never terminates: every target bootstraps)."""
+        alpha = self.log_alpha.exp().detach()
+        with torch.no_grad():
+            a2, logp2 = self.actor(o2)
+            oa2 = torch.cat([o2, a2], -1)
+            target = r + self.gamma * (torch.min(self.q1_target(oa2), self.q2_target(oa2)) - alpha * logp2)
+        oa = torch.cat([o, a], -1)
+        q_loss = (self.q1(oa) - target).pow(2).mean() + (self.q2(oa) - target).pow(2).mean()
+        self.q_optim.zero_grad()
+        q_loss.backward()
+        self.q_optim.step()
+        pi, logp = self.actor(o)
+        opi = torch.cat([o, pi], -1)
+        actor_loss = (alpha * logp - torch.min(self.q1(opi), self.q2(opi))).mean()
+        self.actor_optim.zero_grad()
+        actor_loss.backward()
+        self.actor_optim.step()
+        alpha_loss = (-self.log_alpha.exp() * (logp.detach() + self.target_entropy)).mean()  # CleanRL's form
+        self.alpha_optim.zero_grad()
+        alpha_loss.backward()
+        self.alpha_optim.step()
+        with torch.no_grad():
+            for net, target_net in ((self.q1, self.q1_target), (self.q2, self.q2_target)):
+                for p, tp in zip(net.parameters(), target_net.parameters()):
+                    tp.lerp_(p, self.tau)
+
+
 def evaluate(actor: Actor, envs: list) -> tuple[float, float]:
     """One deterministic episode per env, each on the next goal variation its seed draws: (success rate, mean return)."""
     successes, returns = [], []
@@ -135,48 +178,10 @@ def train(args: argparse.Namespace) -> dict:
     for i, env in enumerate(eval_envs):  # row i draws its goals from seed + i, as rewardpipe's batched envs
         env.reset(seed=args.seed + EVAL_SEED_OFFSET + i)
     obs_dim, act_dim = envs[0].observation_space.shape[0], envs[0].action_space.shape[0]
-    actor = Actor(obs_dim, act_dim, args.hidden)
-    q1, q2 = mlp([obs_dim + act_dim, *args.hidden, 1]), mlp([obs_dim + act_dim, *args.hidden, 1])
-    q1_target, q2_target = mlp([obs_dim + act_dim, *args.hidden, 1]), mlp([obs_dim + act_dim, *args.hidden, 1])
-    q1_target.load_state_dict(q1.state_dict())
-    q2_target.load_state_dict(q2.state_dict())
-    log_alpha = torch.tensor([np.log(args.alpha_init)], dtype=torch.float32, requires_grad=True)
-    target_entropy = -float(act_dim)
-    q_optim = torch.optim.Adam([*q1.parameters(), *q2.parameters()], lr=args.lr)
-    actor_optim = torch.optim.Adam(actor.parameters(), lr=args.lr)
-    alpha_optim = torch.optim.Adam([log_alpha], lr=args.lr)
-
+    sac = PlainSAC(obs_dim, act_dim, args.hidden, args.lr, args.alpha_init, args.gamma, args.tau)
     buffer = {name: torch.zeros(args.buffer_size, size) for name, size in
               (("obs", obs_dim), ("action", act_dim), ("reward", 1), ("next_obs", obs_dim))}
     stored, cursor = 0, 0
-
-    def update() -> None:
-        index = torch.randint(stored, (args.batch_size,))
-        o, a, r, o2 = (buffer[name][index] for name in ("obs", "action", "reward", "next_obs"))
-        alpha = log_alpha.exp().detach()
-        with torch.no_grad():  # Meta-World never terminates: always bootstrap
-            a2, logp2 = actor(o2)
-            oa2 = torch.cat([o2, a2], -1)
-            target = r + args.gamma * (torch.min(q1_target(oa2), q2_target(oa2)) - alpha * logp2)
-        oa = torch.cat([o, a], -1)
-        q_loss = (q1(oa) - target).pow(2).mean() + (q2(oa) - target).pow(2).mean()
-        q_optim.zero_grad()
-        q_loss.backward()
-        q_optim.step()
-        pi, logp = actor(o)
-        opi = torch.cat([o, pi], -1)
-        actor_loss = (alpha * logp - torch.min(q1(opi), q2(opi))).mean()
-        actor_optim.zero_grad()
-        actor_loss.backward()
-        actor_optim.step()
-        alpha_loss = (-log_alpha.exp() * (logp.detach() + target_entropy)).mean()
-        alpha_optim.zero_grad()
-        alpha_loss.backward()
-        alpha_optim.step()
-        with torch.no_grad():
-            for net, target_net in ((q1, q1_target), (q2, q2_target)):
-                for p, tp in zip(net.parameters(), target_net.parameters()):
-                    tp.lerp_(p, args.tau)
 
     observations = [env.reset(seed=args.seed + i)[0] for i, env in enumerate(envs)]
     episode_return, episode_success = np.zeros(args.num_envs), np.zeros(args.num_envs)
@@ -190,7 +195,7 @@ def train(args: argparse.Namespace) -> dict:
                 actions = torch.rand(args.num_envs, act_dim) * 2 - 1
             else:
                 with torch.no_grad():
-                    actions, _ = actor(obs)
+                    actions, _ = sac.actor(obs)
             for i, env in enumerate(envs):
                 next_obs, reward, terminated, truncated, info = env.step(actions[i].numpy())
                 buffer["obs"][cursor], buffer["action"][cursor] = obs[i], actions[i]
@@ -212,11 +217,12 @@ def train(args: argparse.Namespace) -> dict:
         if frames >= args.init_random_frames:  # then utd_ratio updates per collected frame, after each batch
             updates_due += args.utd_ratio * args.frames_per_batch
             while updates_due >= 1:
-                update()
+                index = torch.randint(stored, (args.batch_size,))
+                sac.update(*(buffer[name][index] for name in ("obs", "action", "reward", "next_obs")))
                 updates_due -= 1
         if args.eval_every and frames >= next_eval:
             next_eval = (frames // args.eval_every + 1) * args.eval_every
-            last_eval, eval_return = evaluate(actor, eval_envs)
+            last_eval, eval_return = evaluate(sac.actor, eval_envs)
             log("eval/success_rate", frames, last_eval)
             log("eval/return", frames, eval_return)
             print(f"frames {frames}: train success {last_success:.2f}, eval success {last_eval:.2f}, "

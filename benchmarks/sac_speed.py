@@ -10,9 +10,10 @@ Two measurements, each side by side, alternating over ``--repeats`` rounds, best
    per frame over that collector's time per frame. Target: <= 5 %.
 2. Updates: rewardpipe's SAC Trainer (LeanSACLoss, SoftUpdate after every step, replay-buffer
    sampling, DefaultOptimizationStepper), timed from the first to the last update of
-   each batch, against a CleanRL-style ``sac_continuous_action`` update written here
-   (two Q nets, target nets, tanh-Gaussian actor, learned temperature, one sampled
-   minibatch per step from a tensor buffer), both at batch 512 with the config's networks.
+   each batch, against the update of ``benchmarks/plain_sac.py`` (CleanRL's
+   ``sac_continuous_action``: two Q nets, target nets, tanh-Gaussian actor, learned
+   temperature, one sampled minibatch per step from a tensor buffer), both at batch 512
+   with the config's networks.
 3. End to end: ``rewardpipe train learner=sac`` against ``benchmarks/plain_sac.py`` (the
    plain loop grown into a full training run), the same frames, envs, batch and
    update-to-data ratio, no evaluation: frames/s of each (``--end-to-end-frames``; 0 skips it).
@@ -30,7 +31,6 @@ import tempfile
 import time
 
 import torch
-from torch import nn
 from torchrl.collectors import Collector
 
 import plain_sac
@@ -111,64 +111,18 @@ def end_to_end(task: str, frames: int, tmp: str, repeat: int, clock) -> tuple[fl
     return rewardpipe, frames / (clock() - start)
 
 
-# ---------------------------------------------------------------- the plain loop (CleanRL's sac_continuous_action update)
-def mlp(sizes: list[int]) -> nn.Sequential:
-    layers = []
-    for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
-        layers += [nn.Linear(fan_in, fan_out), nn.ReLU()]
-    return nn.Sequential(*layers[:-1])
-
-
+# ---------------------------------------------------------------- the plain loop's update (benchmarks/plain_sac.py)
 def plain_updates(cfg, steps: int, buffer_size: int) -> float:
-    """Updates/s of a single-file SAC update on random transitions (the same sizes and batch)."""
+    """Updates/s of plain_sac.py's update on random transitions (the config's sizes, batch and hyperparameters)."""
     torch.manual_seed(0)
-    hidden, batch_size, gamma, tau = list(cfg.model.hidden_sizes), cfg.buffer.batch_size, cfg.loss.gamma, cfg.optim.tau
+    sac = plain_sac.PlainSAC(39, 4, list(cfg.model.hidden_sizes), cfg.optim.lr, cfg.loss.alpha_init, cfg.loss.gamma,
+                             cfg.optim.tau)
     obs, act = torch.randn(buffer_size, 39), torch.rand(buffer_size, 4) * 2 - 1
     rew, next_obs = torch.randn(buffer_size, 1), torch.randn(buffer_size, 39)
-    actor = mlp([39, *hidden, 8])
-    q1, q2 = mlp([43, *hidden, 1]), mlp([43, *hidden, 1])
-    q1_target, q2_target = mlp([43, *hidden, 1]), mlp([43, *hidden, 1])
-    q1_target.load_state_dict(q1.state_dict())
-    q2_target.load_state_dict(q2.state_dict())
-    log_alpha = torch.zeros(1, requires_grad=True)
-    q_optim = torch.optim.Adam([*q1.parameters(), *q2.parameters()], lr=cfg.optim.lr)
-    actor_optim = torch.optim.Adam(actor.parameters(), lr=cfg.optim.lr)
-    alpha_optim = torch.optim.Adam([log_alpha], lr=cfg.optim.lr)
-
-    def sample_action(o):
-        loc, scale = actor(o).chunk(2, -1)
-        dist = torch.distributions.Normal(loc, nn.functional.softplus(scale) + 1e-4)
-        u = dist.rsample()
-        a = torch.tanh(u)
-        return a, (dist.log_prob(u) - torch.log(1 - a.pow(2) + 1e-6)).sum(-1, keepdim=True)
 
     def step():
-        index = torch.randint(buffer_size, (batch_size,))
-        o, a, r, o2 = obs[index], act[index], rew[index], next_obs[index]
-        alpha = log_alpha.exp().detach()
-        with torch.no_grad():
-            a2, logp2 = sample_action(o2)
-            oa2 = torch.cat([o2, a2], -1)
-            target = r + gamma * (torch.min(q1_target(oa2), q2_target(oa2)) - alpha * logp2)
-        oa = torch.cat([o, a], -1)
-        q_loss = (q1(oa) - target).pow(2).mean() + (q2(oa) - target).pow(2).mean()
-        q_optim.zero_grad()
-        q_loss.backward()
-        q_optim.step()
-        pi, logp = sample_action(o)
-        opi = torch.cat([o, pi], -1)
-        actor_loss = (alpha * logp - torch.min(q1(opi), q2(opi))).mean()
-        actor_optim.zero_grad()
-        actor_loss.backward()
-        actor_optim.step()
-        alpha_loss = (-log_alpha.exp() * (logp.detach() - 4)).mean()
-        alpha_optim.zero_grad()
-        alpha_loss.backward()
-        alpha_optim.step()
-        with torch.no_grad():
-            for net, target_net in ((q1, q1_target), (q2, q2_target)):
-                for p, tp in zip(net.parameters(), target_net.parameters()):
-                    tp.lerp_(p, tau)
+        index = torch.randint(buffer_size, (cfg.buffer.batch_size,))
+        sac.update(obs[index], act[index], rew[index], next_obs[index])
 
     for _ in range(10):  # warm-up
         step()

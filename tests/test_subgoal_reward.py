@@ -204,21 +204,6 @@ def test_progress_potential_pays_for_the_fraction_of_the_demo_path_travelled():
     torch.testing.assert_close(stepped["next", "reward"], torch.tensor([1.0]))
 
 
-def test_progress_forward_matches_the_online_rewards_across_episode_ends():
-    torch.manual_seed(0)
-    transform = SubgoalReward(Retrieval(torch.randn(3, 8, 3).cumsum(1), num_neighbours=2), distance="progress",
-                              mode="potential", coef=5.0, gamma=0.9)
-    env = line_env(transform, batch_size=(2,), episode_length=3)
-    rollout = env.rollout(8, break_when_any_done=False)
-    assert rollout["next", "done"].any() and rollout["next", "subgoal_similarity"].std() > 0
-    offline = rollout.exclude("subgoal_history", "subgoal_similarity", "env_reward")
-    offline["next"] = offline["next"].exclude("subgoal_history", "subgoal_similarity", "env_reward")
-    offline["next", "reward"] = rollout["next", "env_reward"]
-    transform(offline)
-    torch.testing.assert_close(offline["next", "subgoal_similarity"], rollout["next", "subgoal_similarity"])
-    torch.testing.assert_close(offline["next", "reward"], rollout["next", "reward"])
-
-
 @pytest.mark.parametrize(
     "planner, message",
     [
@@ -308,13 +293,19 @@ def test_forward_relabels_a_hand_built_trajectory():
     torch.testing.assert_close(transform(out.clone())["next", "reward"], out["next", "reward"])
 
 
-def test_forward_matches_the_online_rewards_across_episode_ends():
-    planner = MeanPath(torch.randn(4, 6, 3), horizon=2, history_length=3)
-    transform = SubgoalReward(planner, mode="potential", weights="discounted")
+@pytest.mark.parametrize("kind", ["subgoals", "progress"])
+def test_forward_matches_the_online_rewards_across_episode_ends(kind):
+    torch.manual_seed(0)
+    if kind == "subgoals":
+        transform = SubgoalReward(MeanPath(torch.randn(4, 6, 3), horizon=2, history_length=3), mode="potential",
+                                  weights="discounted")
+    else:
+        transform = SubgoalReward(Retrieval(torch.randn(3, 8, 3).cumsum(1), num_neighbours=2), distance="progress",
+                                  mode="potential", coef=5.0, gamma=0.9)
     env = line_env(transform, batch_size=(2,), episode_length=3)
     torch.manual_seed(0)
     rollout = env.rollout(8, break_when_any_done=False)
-    assert rollout["next", "done"].any()
+    assert rollout["next", "done"].any() and rollout["next", "subgoal_similarity"].std() > 0
     offline = rollout.exclude("subgoal_history", "subgoal_similarity", "env_reward")
     offline["next"] = offline["next"].exclude("subgoal_history", "subgoal_similarity", "env_reward")
     offline["next", "reward"] = rollout["next", "env_reward"]
