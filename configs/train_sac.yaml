@@ -21,11 +21,12 @@ env:
 collector:
   frames_per_batch: 200   # frames per batch, all envs together (50 steps of each of 4 envs); updates follow each batch
   total_frames: 50000     # a CPU-sized run; PEBBLE trains Meta-World tasks for 1M frames
-  init_random_frames: 5000  # uniformly random actions first, no updates until then (PEBBLE: num_seed_steps 5000)
+  init_random_frames: 2000  # uniformly random actions first, no updates until then (PEBBLE: num_seed_steps 5000; 2000
+                            # let door-close-v3 learn by 18-26k frames, README; preference runs want more segments to label)
 
 buffer:
   capacity: 100000        # transitions kept (PEBBLE: 1M); memory-mapped, saved with every checkpoint (~37 MB at 100k)
-  batch_size: 512         # transitions per update (PEBBLE / HS22: 512)
+  batch_size: 256         # transitions per update (PEBBLE / HS22: 512; SAC's paper and CleanRL: 256, half the CPU cost)
 
 model:
   hidden_sizes: [256, 256]  # actor and each critic (PEBBLE: 3x256, HS22: 2x1024; 2x256 is CPU-sized)
@@ -39,7 +40,8 @@ loss:
 optim:
   lr: 3.0e-4              # Adam learning rate of actor, critics and temperature (one Adam over all)
   tau: 0.005              # Polyak rate of the target critics, after every update
-  utd_ratio: 1.0          # updates per collected frame (PEBBLE: 1); updates per batch = utd_ratio * frames_per_batch
+  utd_ratio: 0.5          # updates per collected frame (PEBBLE: 1); updates per batch = utd_ratio * frames_per_batch;
+                          # 0.5 solves door-close-v3 in 30k frames (3 seeds) at ~100 frames/s on one CPU core
   max_grad_norm: null     # clip of the global gradient norm (null: none, as PEBBLE)
 
 reward:

@@ -12,6 +12,7 @@ INIT=${INIT:-runs/meta/pretrain/maml/reward_ensemble.safetensors}
 OUT=${OUT:-runs/sac/$TASK}
 # 30k frames, 1 update per 4 frames (the 2-core machine does ~20-40 SAC updates/s at batch 512)
 BUDGET="env.task=$TASK collector.total_frames=${FRAMES:-30000} optim.utd_ratio=${UTD:-0.25} eval.every_frames=2500 \
+  collector.init_random_frames=5000 buffer.batch_size=512 \
   feedback.every_frames=2500 progress=false"
 for experiment in sac_env_reward sac_pebble sac_few_shot; do
   extra=$([ $experiment = sac_few_shot ] && echo "reward.preference.path=$INIT" || true)

@@ -153,9 +153,10 @@ def test_ppo_stays_the_default_and_sac_is_chosen_by_learner_or_experiment():
     (pebble,) = check_command_line("train", ["+experiment=sac_pebble", "feedback.budget=50"])
     assert isinstance(ppo, TrainPPOConfig) and isinstance(sac, TrainSACConfig) and sac.optim.tau == 0.01
     assert pebble.reward.kind == "preference" and pebble.feedback.budget == 50 and pebble.feedback.update == "train"
-    (default,) = check_command_line("train", ["learner=sac"])  # HS22 / PEBBLE's SAC
-    assert (default.optim.lr, default.buffer.batch_size, default.optim.tau, default.loss.gamma) == (3e-4, 512, 0.005, 0.99)
-    assert default.collector.init_random_frames == 5000 and list(default.model.hidden_sizes) == [256, 256]
+    (default,) = check_command_line("train", ["learner=sac"])  # PEBBLE's SAC, sized for a CPU (configs/train_sac.yaml)
+    assert (default.optim.lr, default.buffer.batch_size, default.optim.tau, default.loss.gamma) == (3e-4, 256, 0.005, 0.99)
+    assert default.collector.init_random_frames == 2000 and default.optim.utd_ratio == 0.5
+    assert list(default.model.hidden_sizes) == [256, 256]
 
 
 @pytest.fixture(scope="module")
@@ -177,7 +178,7 @@ def narrow_reward_model(tmp_path_factory) -> Path:
         (["+experiment=sac_pebble", "feedback.update=adapt"], "feedback.update=adapt adapts a meta-init: set reward.preference.path"),
         (["learner=sac", "feedback.budget=10"], "feedback.budget=10 needs reward.kind=preference"),
         (["reward.kind=preference"], "reward.kind=preference is SAC's"),
-        (["+experiment=sac_pebble", "feedback.unsupervised_frames=1000"], "feedback.start_frame=5000 falls in the unsupervised phase"),
+        (["+experiment=sac_pebble", "feedback.unsupervised_frames=1000"], "feedback.start_frame=2000 falls in the unsupervised phase"),
     ],
 )
 def test_bad_config_is_one_line_before_training(overrides, message, tmp_path, capsys):
