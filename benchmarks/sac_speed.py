@@ -12,8 +12,8 @@ Two measurements, each side by side, alternating over ``--repeats`` rounds, best
    sampling, DefaultOptimizationStepper), timed from the first to the last update of
    each batch, against the update of ``benchmarks/plain_sac.py`` (CleanRL's
    ``sac_continuous_action``: two Q nets, target nets, tanh-Gaussian actor, learned
-   temperature, one sampled minibatch per step from a tensor buffer), both at batch 512
-   with the config's networks.
+   temperature, one sampled minibatch per step from a tensor buffer), both at the
+   config's batch and networks.
 3. End to end: ``rewardpipe train learner=sac`` against ``benchmarks/plain_sac.py`` (the
    plain loop grown into a full training run), the same frames, envs, batch and
    update-to-data ratio, no evaluation: frames/s of each (``--end-to-end-frames``; 0 skips it).
@@ -177,7 +177,7 @@ def main() -> None:
     print(f"{'env reward':56s} {fps['env reward']:9.0f} {'':>9s}")
     print(f"{'PreferenceReward as postproc, per batch (SAC runs this)':56s} {fps['postproc']:9.0f} {share['postproc']:8.1%}")
     print(f"{'PreferenceReward on the env, per step':56s} {fps['on the env']:9.0f} {share['on the env']:8.1%}")
-    print(f"{'SAC updates (batch 512)':56s} {'updates/s':>9s} {'vs plain':>9s}")
+    print(f"{f'SAC updates (batch {env_cfg.buffer.batch_size})':56s} {'updates/s':>9s} {'vs plain':>9s}")
     print(f"{'rewardpipe (LeanSACLoss, SoftUpdate, buffer, Trainer)':56s} {best['rewardpipe_ups']:9.1f} {ratio:8.2f}x")
     print(f"{'plain single-file PyTorch update (CleanRL-style)':56s} {best['plain_ups']:9.1f} {1.0:8.2f}x")
     e2e_rp, e2e_plain = best["e2e"]
