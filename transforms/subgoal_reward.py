@@ -60,8 +60,9 @@ class SubgoalReward(Transform):
     of its demo's path travelled by the nearest demonstrated moments, in ``[0, 1]``), with no
     subgoal compared. It needs a planner with ``progress`` and ``H = 1``; ``normalize`` and
     ``dims`` do not apply (the planner searches its own normalised space). With ``potential``
-    it pays ``coef`` in all for going from a demo's start to its end (Ng et al.'s shaping:
-    the optimal policies stay those of the env's reward).
+    and ``gamma=1`` it pays ``coef (Φ_end - Φ_0)`` per episode, ``coef`` in all for going from a
+    demo's start to its end, and nothing for holding a state; Ng et al.'s guarantee that the
+    optimal policies stay those of the env's reward needs ``gamma`` = the learner's discount.
 
     The reward written to ``("next", reward_key)`` is, with ``r`` the env's reward:
 
