@@ -63,14 +63,15 @@ class Actor(nn.Module):
 class PlainSAC:
     """The networks, their three Adam optimisers and CleanRL's update, on plain tensors."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], lr: float, alpha_init: float, gamma: float, tau: float):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], lr: float, alpha_init: float, gamma: float, tau: float,
+                 alpha_loss: str = "cleanrl"):
         self.actor = Actor(obs_dim, act_dim, hidden)
         self.q1, self.q2 = mlp([obs_dim + act_dim, *hidden, 1]), mlp([obs_dim + act_dim, *hidden, 1])
         self.q1_target, self.q2_target = mlp([obs_dim + act_dim, *hidden, 1]), mlp([obs_dim + act_dim, *hidden, 1])
         self.q1_target.load_state_dict(self.q1.state_dict())
         self.q2_target.load_state_dict(self.q2.state_dict())
         self.log_alpha = torch.tensor([np.log(alpha_init)], dtype=torch.float32, requires_grad=True)
-        self.target_entropy, self.gamma, self.tau = -float(act_dim), gamma, tau
+        self.target_entropy, self.gamma, self.tau, self.alpha_loss = -float(act_dim), gamma, tau, alpha_loss
         self.q_optim = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=lr)
         self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=lr)
         self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=lr)
@@ -93,7 +94,9 @@ class PlainSAC:
         self.actor_optim.zero_grad()
         actor_loss.backward()
         self.actor_optim.step()
-        alpha_loss = (-self.log_alpha.exp() * (logp.detach() + self.target_entropy)).mean()  # CleanRL's form
+        # CleanRL's -alpha (log pi + H), or TorchRL's -log(alpha) (log pi + H): a gradient 1/alpha times larger
+        scale = self.log_alpha.exp() if self.alpha_loss == "cleanrl" else self.log_alpha
+        alpha_loss = (-scale * (logp.detach() + self.target_entropy)).mean()
         self.alpha_optim.zero_grad()
         alpha_loss.backward()
         self.alpha_optim.step()
@@ -151,6 +154,7 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--lr", type=float, default=3e-4)                             # optim.lr
     parser.add_argument("--tau", type=float, default=0.005)                           # optim.tau
     parser.add_argument("--utd-ratio", type=float, default=0.5)                       # optim.utd_ratio
+    parser.add_argument("--alpha-loss", choices=("cleanrl", "log_alpha"), default="cleanrl")  # (TorchRL: log_alpha)
     parser.add_argument("--eval-every", type=int, default=2500)                       # eval.every_frames
     parser.add_argument("--eval-episodes", type=int, default=4)                       # eval.num_episodes
     parser.add_argument("--run-dir", type=Path, required=True)
@@ -168,7 +172,7 @@ def train(args: argparse.Namespace) -> dict:
     args.run_dir.mkdir(parents=True, exist_ok=True)
     if (args.run_dir / "logs").exists():
         raise ValueError(f"--run-dir {args.run_dir} holds a run already (this loop does not resume)")
-    config = {"name": "plain-sac", "seed": args.seed, "env": {"task": args.task}} | {
+    config = {"name": "plain-sac" + ("" if args.alpha_loss == "cleanrl" else "-log-alpha"), "seed": args.seed, "env": {"task": args.task}} | {
         key: (str(value) if isinstance(value, Path) else value) for key, value in vars(args).items()}
     (args.run_dir / "config.yaml").write_text(yaml.safe_dump(config))
     log = ScalarLog(args.run_dir)
@@ -178,7 +182,7 @@ def train(args: argparse.Namespace) -> dict:
     for i, env in enumerate(eval_envs):  # row i draws its goals from seed + i, as rewardpipe's batched envs
         env.reset(seed=args.seed + EVAL_SEED_OFFSET + i)
     obs_dim, act_dim = envs[0].observation_space.shape[0], envs[0].action_space.shape[0]
-    sac = PlainSAC(obs_dim, act_dim, args.hidden, args.lr, args.alpha_init, args.gamma, args.tau)
+    sac = PlainSAC(obs_dim, act_dim, args.hidden, args.lr, args.alpha_init, args.gamma, args.tau, args.alpha_loss)
     buffer = {name: torch.zeros(args.buffer_size, size) for name, size in
               (("obs", obs_dim), ("action", act_dim), ("reward", 1), ("next_obs", obs_dim))}
     stored, cursor = 0, 0
