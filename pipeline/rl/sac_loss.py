@@ -16,6 +16,8 @@ order, so its losses equal SACLoss's (tests/test_sac.py).
 """
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
@@ -26,7 +28,7 @@ __all__ = ["LeanSACLoss"]
 
 def _tanh_log_det(u: torch.Tensor) -> torch.Tensor:
     """``log |d tanh(u) / du|`` = ``2 (log 2 - u - softplus(-2u))``, stable where ``1 - tanh(u)^2`` underflows."""
-    return 2.0 * (torch.log(torch.tensor(2.0, dtype=u.dtype)) - u - nn.functional.softplus(-2.0 * u))
+    return 2.0 * (math.log(2.0) - u - nn.functional.softplus(-2.0 * u))
 
 
 class LeanSACLoss(SACLoss):
