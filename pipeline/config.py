@@ -959,16 +959,14 @@ class PlotConfig:
     baseline: Optional[str] = None
 
     def __post_init__(self):
-        from pipeline.plot import check_windows, group_runs, load_runs
+        from pipeline.plot import check_baseline, check_windows, group_runs, load_runs
 
         for name in ("group_by", "metrics"):
             if not getattr(self, name):
                 raise ValueError(f"{name} must name at least one entry, got []")
         check_windows(self.windows)
         runs = load_runs(self.runs, self.runs_glob, group_by=self.group_by, metrics=self.metrics)  # every run error before work
-        variants = [" / ".join(variant) for variant in group_runs(runs)]
-        if self.baseline is not None and self.baseline not in variants:
-            raise ValueError(f"baseline={self.baseline!r} is none of the variants: {', '.join(variants)}")
+        check_baseline(self.baseline, group_runs(runs))
 
 
 @dataclass

@@ -28,7 +28,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from pipeline.io import read_config_yaml, write_bytes_atomic
 
-__all__ = ["Run", "Comparison", "read_scalars", "load_runs", "group_runs", "mean_curve", "window_mean", "check_windows", "welch_p", "save_figure", "compare_runs"]
+__all__ = ["Run", "Comparison", "read_scalars", "load_runs", "group_runs", "mean_curve", "window_mean", "check_windows", "check_baseline", "welch_p", "save_figure", "compare_runs"]
 
 _ABSENT = object()  # OmegaConf.select's answer for a key the config does not have
 
@@ -230,14 +230,20 @@ def _label(variant: Sequence[str]) -> str:
     return " / ".join(variant)
 
 
+def check_baseline(baseline: str | None, groups) -> None:
+    """One-line ``ValueError`` unless ``baseline`` is ``None`` or names one of the variants of :func:`group_runs`'s ``groups``."""
+    labels = [_label(variant) for variant in groups]
+    if baseline is not None and baseline not in labels:
+        raise ValueError(f"baseline={baseline!r} is none of the variants: {', '.join(labels)}")
+
+
 def _window_rows(groups, group_by, metrics, windows, baseline: str | None = None) -> list[dict]:
     """Rows of ``table.csv``: per variant, metric and window, mean and std over the seeds that logged in it,
     and with a ``baseline`` variant Welch's p-value against its seeds' window means (``p_welch``)."""
     def window_means(runs, metric, window):
         return [mean for mean in (window_mean(*run.curves[metric], window) for run in runs) if mean is not None]
 
-    if baseline is not None and baseline not in {_label(variant) for variant in groups}:
-        raise ValueError(f"baseline {baseline!r} is none of the variants: {', '.join(_label(v) for v in groups)}")
+    check_baseline(baseline, groups)
     base_runs = next((runs for variant, runs in groups.items() if _label(variant) == baseline), None)
     rows = []
     for variant, runs in groups.items():
