@@ -204,6 +204,29 @@ def test_progress_potential_pays_for_the_fraction_of_the_demo_path_travelled():
     torch.testing.assert_close(stepped["next", "reward"], torch.tensor([1.0]))
 
 
+# the hand (dim 0) moves first, then the object (dim 2): on the object's dim the hand's move earns nothing
+HAND_THEN_OBJECT_DEMO = torch.tensor([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.0, 1.0]]])  # equal spreads
+
+
+@pytest.mark.parametrize("dims, hand_moved, object_moved", [(None, 0.5, 1.0), ([2], 0.0, 1.0), ([0, 2], 0.5, 1.0)])
+def test_progress_on_chosen_dims_is_searched_and_measured_on_those_dims(dims, hand_moved, object_moved):
+    transform = SubgoalReward(Retrieval(HAND_THEN_OBJECT_DEMO, num_neighbours=1), distance="progress",
+                              mode="potential", coef=1.0, gamma=1.0, dims=dims)
+    states = torch.tensor([[1.0, 0.0, 0.0], [1.0, 0.0, 1.0]])  # hand at its end, object unmoved; then both at the end
+    progress = transform.potential(states, states[:, None], None)
+    torch.testing.assert_close(progress, torch.tensor([[hand_moved], [object_moved]]))
+
+
+def test_progress_on_dims_needs_a_planner_that_can_restrict_them():
+    class ProgressOnly(MeanPath):
+        def progress(self, history):
+            return history.new_zeros(*history.shape[:-2], 1)
+
+    SubgoalReward(ProgressOnly(LINE_DEMO), distance="progress")  # all dims: progress() is enough
+    with pytest.raises(ValueError, match=r"needs a planner with progress\(\) and on_dims\(\)"):
+        SubgoalReward(ProgressOnly(LINE_DEMO), distance="progress", dims=[1])
+
+
 @pytest.mark.parametrize(
     "planner, message",
     [

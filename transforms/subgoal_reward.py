@@ -58,8 +58,9 @@ class SubgoalReward(Transform):
     ``distance="progress"`` measures something else: ``Φ_{t+1}`` is how far along the demos
     ``s_{t+1}`` is, the planner's :meth:`~pipeline.planners.Retrieval.progress` (the fraction
     of its demo's path travelled by the nearest demonstrated moments, in ``[0, 1]``), with no
-    subgoal compared. It needs a planner with ``progress`` and ``H = 1``; ``normalize`` and
-    ``dims`` do not apply (the planner searches its own normalised space). With ``potential``
+    subgoal compared. It needs a planner with ``progress`` and ``H = 1``; ``normalize`` does not
+    apply (the planner searches its own normalised space) and ``dims`` picks the coordinates
+    searched and measured (the planner's ``on_dims``; ``None``: all that vary). With ``potential``
     and ``gamma=1`` it pays ``coef (Φ_end - Φ_0)`` per episode, ``coef`` in all for going from a
     demo's start to its end, and nothing for holding a state; Ng et al.'s guarantee that the
     optimal policies stay those of the env's reward needs ``gamma`` = the learner's discount.
@@ -173,8 +174,11 @@ class SubgoalReward(Transform):
                 raise ValueError(f"{name} must be in (0, 1], got {value}")
         if not torch.isfinite(torch.tensor(float(coef))):
             raise ValueError(f"coef must be a finite number, got {coef}")
-        if distance == "progress" and not (callable(getattr(planner, "progress", None)) and planner.history_length == 1):
-            raise ValueError(f"distance 'progress' needs a planner with progress() and history_length 1 (e.g. Retrieval), "
+        needs = ("progress",) if dims is None else ("progress", "on_dims")
+        if distance == "progress" and not (all(callable(getattr(planner, name, None)) for name in needs)
+                                           and planner.history_length == 1):
+            raise ValueError(f"distance 'progress' needs a planner with {'() and '.join(needs)}() and history_length 1 "
+                             f"(e.g. Retrieval), "
                              f"got {type(planner).__name__} with history_length {planner.history_length}")
         in_keys = [observation_key, reward_key] + ([step_key] if planner.uses_step else [])
         super().__init__(in_keys=in_keys, out_keys=[reward_key, env_reward_key, similarity_key, history_key])
@@ -190,6 +194,9 @@ class SubgoalReward(Transform):
         subgoal_weights = decay ** torch.arange(num_subgoals, dtype=torch.float32)
         self.register_buffer("subgoal_weights", subgoal_weights / subgoal_weights.sum())
         self.register_buffer("dims", _dims_index(dims, planner.state_dim), persistent=False)
+        # progress on chosen dims reads a planner of its own over them (None: the planner's own search)
+        use_own = distance != "progress" or self.dims is None
+        self.progress_planner = None if use_own else planner.on_dims(self.dims)
 
     # ---- the similarity and the reward, shared by the online and offline paths ----
 
@@ -213,7 +220,9 @@ class SubgoalReward(Transform):
     def potential(self, next_states: torch.Tensor, history: torch.Tensor, step: torch.Tensor | None) -> torch.Tensor:
         """``[*B, 1]`` ``Φ_{t+1}`` of ``[*B, D]`` next states whose ``[*B, H, D]`` history ends at ``s_t``."""
         if self.distance == "progress":
-            return self.planner.progress(next_states.unsqueeze(-2))
+            if self.progress_planner is None:
+                return self.planner.progress(next_states.unsqueeze(-2))
+            return self.progress_planner.progress(next_states[..., self.dims].unsqueeze(-2))
         return self.similarity(next_states, self.subgoals(history, step))
 
     @torch.no_grad()

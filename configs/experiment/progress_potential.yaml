@@ -8,5 +8,5 @@
 name: progress-potential
 reward:
   kind: subgoal
-  subgoal: {distance: progress, mode: potential, coef: 300.0, gamma: 1.0}
+  subgoal: {distance: progress, mode: potential, coef: 300.0, gamma: 1.0, dims: null}  # all dims that vary
   planner: {kind: retrieval, num_demos: 10, horizon: 1, num_neighbours: 10}

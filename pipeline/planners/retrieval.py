@@ -85,5 +85,19 @@ class Retrieval(DemoPlanner):
         pieces = [self._path_fraction[self._nearest(part)].mean(1) for part in flat.split(self.search_rows)]
         return torch.cat(pieces).reshape(*history.shape[:-2], 1)
 
+    def on_dims(self, dims: torch.Tensor) -> Retrieval:
+        """The same recall over the chosen state dimensions only (searched and measured there).
+
+        Progress on an object's coordinates counts how far the object has been moved along the
+        demos, which a hand that mimics the demos' late poses without moving it does not earn.
+
+        Examples:
+            >>> demos = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [1.0, 2.0]]])  # hand, then object moves
+            >>> Retrieval(demos, num_neighbours=1).on_dims(torch.tensor([1])).progress(torch.tensor([[[0.0]], [[1.0]]]))
+            tensor([[0.0000],
+                    [0.5000]])
+        """
+        return Retrieval(self.demos[..., dims], self.horizon, self.history_length, self.num_neighbours)
+
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, num_neighbours={self.num_neighbours}"
