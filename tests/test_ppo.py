@@ -12,15 +12,18 @@ import torch
 from PIL import Image
 from tensordict import TensorDict
 from torch import nn
-from torchrl.envs.utils import RandomPolicy
+from torchrl.envs.utils import ExplorationType, RandomPolicy, set_exploration_type
+from torchrl.data import Bounded
 from torchrl.modules import ValueOperator
+from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from pipeline.cli import check_command_line, main
 from pipeline.envs import make_batched_env
 from pipeline.rl import ReturnScaling, make_ppo_env, make_ppo_trainer, train_ppo
 from pipeline.rl.hooks import CSVLoggerWithGif
-from pipeline.rl.models import RunningNorm
+from pipeline.rl.models import GaussianActor, RunningNorm, make_actor, make_critic
+from pipeline.rl.ppo_loss import LeanClipPPOLoss, make_ppo_loss
 from pipeline.rl.ppo import estimate_advantages
 
 # Two envs of 100-step episodes, 256 frames per batch in 4 minibatches of 64, 2 epochs, 16-16 nets.
@@ -233,6 +236,60 @@ def test_the_entropy_term_is_computed_only_with_a_coefficient(tmp_path):
     # a state-independent Gaussian: entropy = sum over the 4 dims of 0.5 + 0.5 log(2 pi) + log(scale), scale 1 at the start
     assert out["entropy"].item() == pytest.approx(4 * (0.5 + 0.5 * math.log(2 * math.pi)), rel=1e-5)
     assert out["loss_entropy"].item() == pytest.approx(-0.01 * out["entropy"].item(), rel=1e-5)
+
+
+@pytest.mark.parametrize("exploration", [ExplorationType.RANDOM, ExplorationType.DETERMINISTIC])
+def test_gaussian_actor_writes_what_torchrls_probabilistic_actor_writes(exploration):
+    actor = make_actor(39, Bounded(-1.0, 1.0, shape=(4,)), [16, 16], init_log_std=-0.5)
+    assert isinstance(actor, GaussianActor)
+    observation = TensorDict(observation=torch.randn(5, 39), batch_size=[5])
+    outputs = []
+    for forward in (actor, super(GaussianActor, actor).forward):  # its own forward, then ProbabilisticActor's
+        torch.manual_seed(3)
+        with torch.no_grad(), set_exploration_type(exploration):
+            outputs.append(forward(observation.clone()))
+    lean, reference = outputs
+    assert set(lean.keys()) == set(reference.keys())
+    for key in ("loc", "scale", "action", "action_log_prob"):
+        torch.testing.assert_close(lean[key], reference[key], msg=key)
+    assert (lean["action"] == lean["loc"]).all() == (exploration is ExplorationType.DETERMINISTIC)
+
+
+@pytest.mark.parametrize("clip_value, entropy_coef", [(True, 0.0), (False, 0.01)])
+def test_lean_loss_gives_torchrls_clip_ppo_losses_and_gradients(clip_value, entropy_coef):
+    torch.manual_seed(0)
+    actor = make_actor(39, Bounded(-1.0, 1.0, shape=(4,)), [16, 16], init_log_std=-0.5)
+    critic = make_critic(39, [16, 16])
+    settings = dict(clip_epsilon=0.2, clip_value=clip_value, entropy_bonus=entropy_coef > 0, entropy_coeff=entropy_coef,
+                    critic_coeff=0.25, normalize_advantage=True)
+    lean = make_ppo_loss(actor, critic, "normal", **settings)
+    reference = ClipPPOLoss(actor, critic, loss_critic_type="l2", functional=False, **settings)
+    assert isinstance(lean, LeanClipPPOLoss)
+    with torch.no_grad():
+        batch = actor(TensorDict(observation=torch.randn(64, 39), batch_size=[64]))  # the policy's actions, log-probs
+        for parameter in actor.parameters():
+            parameter.add_(0.1 * torch.randn_like(parameter))  # a later policy: ratios away from 1, some clipped
+    batch.update(TensorDict(advantage=3 * torch.randn(64, 1) + 1, value_target=torch.randn(64, 1),
+                            state_value=critic(batch.clone())["state_value"].detach() + 0.3 * torch.randn(64, 1),
+                            batch_size=[64]))
+    outputs = {}
+    for name, loss in (("lean", lean), ("reference", reference)):
+        out = loss(batch.clone())
+        total = sum(value for key, value in out.items() if key.startswith("loss_"))
+        outputs[name] = (out, torch.autograd.grad(total, list(loss.parameters())))
+    (lean_out, lean_grads), (ref_out, ref_grads) = outputs["lean"], outputs["reference"]
+    assert 0 < ref_out["clip_fraction"].item() < 1
+    for key in lean_out.keys():
+        assert lean_out[key].squeeze().item() == pytest.approx(ref_out[key].squeeze().item(), rel=1e-5, abs=1e-6), key
+    for lean_grad, ref_grad in zip(lean_grads, ref_grads, strict=True):
+        torch.testing.assert_close(lean_grad, ref_grad, rtol=1e-4, atol=1e-6)
+
+
+def test_lean_loss_refuses_what_it_does_not_compute():
+    actor = make_actor(39, Bounded(-1.0, 1.0, shape=(4,)), distribution="tanh_normal")
+    assert type(make_ppo_loss(actor, make_critic(39), "tanh_normal")) is ClipPPOLoss  # the squashed actor: TorchRL's
+    with pytest.raises(ValueError, match="IndependentNormal actor"):
+        LeanClipPPOLoss(actor, make_critic(39))
 
 
 @pytest.mark.parametrize("video_format", ["gif", "pt"])

@@ -14,12 +14,20 @@ import math
 from collections.abc import Sequence
 
 import torch
-from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
+from tensordict import TensorDictBase
+from tensordict.nn import AddStateIndependentNormalScale, InteractionType, TensorDictModule, interaction_type
 from torch import nn
 from torchrl.data import TensorSpec
 from torchrl.modules import IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 
-__all__ = ["ACTIVATIONS", "DISTRIBUTIONS", "RunningNorm", "make_actor", "make_critic"]
+__all__ = ["ACTIVATIONS", "DISTRIBUTIONS", "GaussianActor", "RunningNorm", "gaussian_log_prob", "make_actor", "make_critic"]
+
+LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
+
+
+def gaussian_log_prob(value: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """Log-density of a diagonal Gaussian, summed over the last dim: ``torch.distributions.Normal``'s formula."""
+    return (-((value - loc) ** 2) / (2 * scale**2) - scale.log() - LOG_SQRT_2PI).sum(-1)
 
 #: activation name in the config -> module class.
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
@@ -139,6 +147,31 @@ def _init(layer: nn.Linear, gain: float) -> nn.Linear:
     return layer
 
 
+class GaussianActor(ProbabilisticActor):
+    """CleanRL's Gaussian policy as a :class:`~torchrl.modules.ProbabilisticActor`, stepped without a distribution object.
+
+    The collector calls the policy at every env step; building TorchRL's
+    ``IndependentNormal`` there, sampling and scoring through it cost about as much as the
+    64-64 MLP itself (~0.3 ms a step on a CPU, ``benchmarks/ppo_speed.py``). This forward
+    draws the same ``torch.normal(loc, scale)`` and writes the same ``loc``, ``scale``,
+    action and log-probability as ProbabilisticActor's (``tests/test_ppo.py``), the mean
+    when the exploration type is not random; losses still read ``get_dist``.
+    """
+
+    def forward(self, tensordict: TensorDictBase, tensordict_out: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        if tensordict_out is not None or kwargs:
+            return super().forward(tensordict, tensordict_out, **kwargs)
+        sampler = self.module[-1]
+        loc, scale = self.module[0].module(tensordict.get("observation"))
+        if (interaction_type() or sampler.default_interaction_type) is InteractionType.RANDOM:
+            with torch.no_grad():
+                action = torch.normal(loc, scale)
+        else:
+            action = loc
+        log_prob = gaussian_log_prob(action, loc, scale)
+        return tensordict.update({"loc": loc, "scale": scale, "action": action, sampler.log_prob_key: log_prob})
+
+
 def make_actor(
     observation_dim: int,
     action_spec: TensorSpec,
@@ -180,7 +213,7 @@ def make_actor(
     else:
         distribution_class = TanhNormal
         distribution_kwargs = {"low": action_spec.space.low, "high": action_spec.space.high}
-    return ProbabilisticActor(
+    return (GaussianActor if distribution == "normal" else ProbabilisticActor)(
         module,
         in_keys=["loc", "scale"],
         spec=action_spec,

@@ -67,6 +67,7 @@ from pipeline.rl.hooks import (
     resume,
 )
 from pipeline.rl.models import RunningNorm, make_actor, make_critic
+from pipeline.rl.ppo_loss import make_ppo_loss
 from pipeline.rl.rewards import CollectedBatches, ReturnScaling, make_reward_transform
 from transforms import TaskOneHot
 
@@ -212,17 +213,16 @@ def make_ppo_trainer(cfg) -> Trainer:
     )
 
     # ---- loss: clipped surrogate + clipped value loss; GAE bootstraps on truncation
-    loss = ClipPPOLoss(
+    loss = make_ppo_loss(  # LeanClipPPOLoss: ClipPPOLoss's losses, computed on tensors (pipeline/rl/ppo_loss.py)
         actor,
         critic,
+        cfg.model.distribution,
         clip_epsilon=cfg.loss.clip_epsilon,
         clip_value=cfg.loss.clip_value,
         entropy_bonus=cfg.loss.entropy_coef > 0,  # CleanRL's 0 needs no entropy per minibatch (~2% of a run)
         entropy_coeff=cfg.loss.entropy_coef,
         critic_coeff=cfg.loss.value_coef / 2,  # CleanRL's value loss is 0.5 * squared error
-        loss_critic_type="l2",
         normalize_advantage=cfg.loss.normalize_advantage,
-        functional=False,  # no parameter copies to swap in: PPO needs no target networks
     )
     gae = GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda, value_network=None)  # reads estimate_advantages' values
 
