@@ -35,6 +35,7 @@ lr: 0.01                  # SGD step size (pretrain's inner_lr)
 num_heldout_pairs: 500    # oracle-labelled pairs of the held-out episodes, scored before and after
 seed: 0                   # seeds the split, the pool, the teacher's draws, the prior pairs, the uniform choice, scratch weights
 out: runs/adapt/${task}/${method}-K${num_queries}-${prior}-seed${seed}   # adapted ensemble, query tables, result.json
+device: auto              # the reward model and its batches: auto (a GPU when present) | cpu | cuda | cuda:N
 
 hydra:
   job:

@@ -41,6 +41,7 @@ seed: 0                   # seeds the pairs, the teacher's draws, the weights an
 out: runs/pretrain/${algorithm}/steps${inner_steps}-seed${seed}   # checkpoints/, logs/ (CSVLogger), query tables, log.csv, valid.csv
 progress: true            # the Trainer's progress bar of outer steps (train and val post-adaptation accuracy)
 num_threads: 1            # torch CPU threads (1: one core per run; sweeps run side by side)
+device: auto              # the reward model and its batches: auto (a GPU when present) | cpu | cuda | cuda:N
 
 hydra:
   job:

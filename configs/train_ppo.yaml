@@ -9,6 +9,7 @@ seed: 1                   # seeds networks, envs (goals) and sampling; same seed
 name: ppo-${reward.kind}  # the variant's name in run_dir (experiment configs set their own)
 run_dir: runs/train/${env.task}/${name}-seed${seed}   # logs, checkpoints, config.yaml
 num_threads: 1            # torch CPU threads (the 64-64 networks are fastest with one)
+device: auto              # networks, losses and sampled minibatches: auto (a GPU when present) | cpu | cuda | cuda:N; envs stay on the CPU
 progress: true            # progress bar
 
 env:

@@ -10,6 +10,7 @@ seed: 1                   # seeds networks, envs (goals), random frames, minibat
 name: sac-${reward.kind}  # the variant's name in run_dir (experiment configs set their own)
 run_dir: runs/train/${env.task}/${name}-seed${seed}   # logs, checkpoints (with the replay buffer), config.yaml
 num_threads: 1            # torch CPU threads
+device: auto              # networks, losses and sampled minibatches: auto (a GPU when present) | cpu | cuda | cuda:N; envs stay on the CPU
 progress: true            # progress bar
 
 env:

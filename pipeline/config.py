@@ -16,6 +16,7 @@ from typing import Dict, List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
+from pipeline.devices import check_device
 from pipeline.envs import MAX_EPISODE_STEPS, NUM_GOALS, OBS_DIM, check_episode_steps, check_task
 
 __all__ = ["CollectConfig", "TrainPPOConfig", "TrainSACConfig", "DatasetConfig", "TrainRewardConfig", "PretrainConfig", "AdaptConfig", "PlotConfig", "PlotAdaptConfig", "LabelConfig", "SCHEMAS", "schema_of", "to_config", "register_schemas"]
@@ -334,6 +335,7 @@ class TrainPPOConfig:
     name: str = MISSING
     run_dir: str = MISSING
     num_threads: int = MISSING
+    device: str = "auto"  # pipeline.devices; a default, so that code building the schema directly need not name one
     progress: bool = MISSING
     env: PPOEnvConfig = field(default_factory=PPOEnvConfig)
     collector: PPOCollectorConfig = field(default_factory=PPOCollectorConfig)
@@ -362,6 +364,7 @@ class TrainPPOConfig:
             raise ValueError("reward.kind=preference is SAC's: rewardpipe train learner=sac reward.kind=preference ...")
         self.reward.check()
         _at_least("num_threads", self.num_threads, 1)
+        check_device(self.device)
         _at_least("env.num_envs", env.num_envs, 1)
         _at_least("env.num_workers", env.num_workers, 1)
         if env.num_envs % env.num_workers:
@@ -542,6 +545,7 @@ class TrainSACConfig:
     name: str = MISSING
     run_dir: str = MISSING
     num_threads: int = MISSING
+    device: str = "auto"  # pipeline.devices; a default, so that code building the schema directly need not name one
     progress: bool = MISSING
     env: SACEnvConfig = field(default_factory=SACEnvConfig)
     collector: SACCollectorConfig = field(default_factory=SACCollectorConfig)
@@ -574,6 +578,7 @@ class TrainSACConfig:
             raise ValueError(f"algorithm must be sac in this schema, got {self.algorithm!r}")
         check_task(env.task)
         check_episode_steps(env.max_episode_steps, "env.max_episode_steps")
+        check_device(self.device)
         for name, value in (("num_threads", self.num_threads), ("env.num_envs", env.num_envs),
                             ("env.num_workers", env.num_workers),
                             ("buffer.batch_size", self.buffer.batch_size), ("eval.num_episodes", self.eval.num_episodes),
@@ -764,6 +769,7 @@ class TrainRewardConfig:
     seed: int = MISSING
     out: str = MISSING
     progress: bool = MISSING
+    device: str = "auto"  # pipeline.devices; a default, so that code building the schema directly need not name one
 
     def __post_init__(self):
         from pipeline.data.preference_sets import SPLITS, DatasetError, read_recipe
@@ -771,6 +777,7 @@ class TrainRewardConfig:
         from pipeline.rewards.train import STATE, load_training_state
 
         check_task(self.task)
+        check_device(self.device)
         make_teacher(self.teacher)  # a preset name
         if self.split not in SPLITS:
             raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {self.split!r}")
@@ -825,6 +832,7 @@ class PretrainConfig:
     out: str = MISSING
     progress: bool = MISSING
     num_threads: int = MISSING
+    device: str = "auto"  # pipeline.devices; a default, so that code building the schema directly need not name one
 
     def __post_init__(self):
         from pipeline.data.preference_sets import DatasetError, read_recipe
@@ -840,6 +848,7 @@ class PretrainConfig:
         MetaLearner(RewardModel(hidden_dim=1), self.algorithm, self.inner_lr, self.inner_steps, self.outer_lr,
                     self.inner_optimizer, self.learn_inner_lr)
         make_teacher(self.teacher)  # a preset name
+        check_device(self.device)
         for name in ("segment_length", "pairs_per_task", "support_pairs", "query_pairs", "ensemble_size", "hidden_dim",
                      "tasks_per_step", "outer_steps", "valid_adapt_pairs", "valid_heldout_pairs", "valid_adapt_steps",
                      "checkpoint_every", "num_threads"):
@@ -894,6 +903,7 @@ class AdaptConfig:
     lr: float = MISSING
     seed: int = MISSING
     out: str = MISSING
+    device: str = "auto"  # pipeline.devices; a default, so that code building the schema directly need not name one
     labels: Optional[str] = None
 
     def __post_init__(self):
@@ -903,6 +913,7 @@ class AdaptConfig:
         from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
 
         check_task(self.task)
+        check_device(self.device)
         make_teacher(self.teacher)  # a preset name
         if self.labels is not None:
             from pipeline.labelling.answers import read_answers

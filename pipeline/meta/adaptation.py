@@ -55,6 +55,7 @@ from pipeline.meta.algorithms import adapt
 from pipeline.meta.queries import select_queries
 from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, make_teacher
 from pipeline.rewards.bradley_terry import evaluate_reward_model
+from pipeline.devices import resolve_device
 from pipeline.rewards.model import RewardEnsemble
 # The from-scratch job's seeding, split and labelling helpers, not copies.
 from pipeline.rewards.train import label_pairs, seeded_generator, split_episodes
@@ -107,8 +108,8 @@ def adapt_reward_model(cfg: AdaptConfig) -> AdaptRun:
         ValueError: one line, for a damaged checkpoint or shard, or a teacher that skips so
             many candidates that fewer than ``num_queries`` are left.
     """
-    out = Path(cfg.out)
-    model = initial_ensemble(cfg)
+    out, device = Path(cfg.out), resolve_device(cfg.device)
+    model = initial_ensemble(cfg).to(device)
     data, choice = seeded_generator(cfg.seed, _DATA_STREAM), seeded_generator(cfg.seed, _CHOICE_STREAM)
     discount = HS22_DISCOUNT if cfg.discounted_labels else 1.0
     teacher, oracle = make_teacher(cfg.teacher, discount=discount), make_teacher("oracle", discount=discount)
@@ -121,8 +122,8 @@ def adapt_reward_model(cfg: AdaptConfig) -> AdaptRun:
     if len(pool) < cfg.num_queries:
         raise ValueError(f"teacher {cfg.teacher!r} kept {len(pool)} of {cfg.num_candidates} candidate pairs, fewer than "
                          f"num_queries={cfg.num_queries}; ask for more num_candidates")
-    candidates = gather_segments(episodes, pool.rows, k)
-    chosen = select_queries(model, candidates, cfg.num_queries, cfg.method, choice)
+    candidates = gather_segments(episodes, pool.rows, k).to(device)
+    chosen = select_queries(model, candidates, cfg.num_queries, cfg.method, choice).cpu()  # indexes the CPU tables too
     queries = dataclasses.replace(pool, rows=pool.rows[chosen])
     adapt_pairs = candidates[chosen]
     if cfg.labels is not None:  # a person's answers to these queries (rewardpipe label) instead of the teacher's labels
@@ -135,14 +136,14 @@ def adapt_reward_model(cfg: AdaptConfig) -> AdaptRun:
 
     # --- held-out pairs, drawn before the prior ones: every method, K and prior mode is scored on the same pairs ---
     heldout = label_pairs(episodes, heldout_index, cfg.num_heldout_pairs, k, oracle, cfg.task, data)
-    heldout_pairs = gather_segments(episodes, heldout.rows, k)
+    heldout_pairs = gather_segments(episodes, heldout.rows, k).to(device)
 
     # --- prior-policy pairs ---
     prior_queries = None
     if cfg.prior != "none":
         prior_episodes, prior_index = _prior_pool(cfg, episodes, adapt_index)
         prior_queries = label_pairs(prior_episodes, prior_index, cfg.num_prior_pairs, k, teacher, cfg.task, data)
-        adapt_pairs = torch.cat([adapt_pairs, gather_segments(prior_episodes, prior_queries.rows, k)])
+        adapt_pairs = torch.cat([adapt_pairs, gather_segments(prior_episodes, prior_queries.rows, k).to(device)])
 
     # --- adaptation, held-out scores before and after ---
     adapted = adapt(model, adapt_pairs, cfg.steps, cfg.lr)

@@ -59,6 +59,7 @@ from pipeline.io import save_safetensors, write_bytes_atomic
 from pipeline.meta.algorithms import MetaLearner, adapt, meta_batch
 from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, make_teacher
 from pipeline.rewards.bradley_terry import evaluate_reward_model
+from pipeline.devices import resolve_device
 from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
 # The from-scratch job's helpers: the same seeding, settings check and labelling, not copies.
 from pipeline.rewards.train import label_pairs, open_run, seeded_generator, split_episodes
@@ -80,7 +81,7 @@ _VALID_COLUMNS = ("step", *(f"val/{phase}/{name}" for phase in _PHASES for name 
 def _valid_columns(valid_tasks) -> tuple[str, ...]:
     """valid.csv's columns: the means over the valid tasks, then each task's accuracy before and after adapting."""
     return _VALID_COLUMNS + tuple(f"val/{task}/{phase}/accuracy" for task in valid_tasks for phase in _PHASES)
-_RESUMABLE = ("outer_steps", "checkpoint_every", "progress", "num_threads", "out")  # may differ between a run and its resumption
+_RESUMABLE = ("outer_steps", "checkpoint_every", "progress", "num_threads", "out", "device")  # may differ between a run and its resumption
 _DATA_STREAM, _SAMPLER_STREAM = 0, 1
 
 
@@ -342,11 +343,13 @@ def pretrain_reward_model(cfg: PretrainConfig) -> PretrainRun:
         train_queries = QueryTable.load(out / TRAIN_QUERIES)
         if valid_tasks:
             adapt_queries, heldout_queries = QueryTable.load(out / ADAPT_QUERIES), QueryTable.load(out / HELDOUT_QUERIES)
-    train_pairs = [pairs for (pairs,) in _gather(cfg, "train", [train_queries]).values()]
-    valid_pairs = _gather(cfg, "valid", [adapt_queries, heldout_queries]) if valid_tasks else {}
+    device = resolve_device(cfg.device)
+    train_pairs = [pairs.to(device) for (pairs,) in _gather(cfg, "train", [train_queries]).values()]
+    valid_pairs = {task: [pairs.to(device) for pairs in tables]
+                   for task, tables in (_gather(cfg, "valid", [adapt_queries, heldout_queries]) if valid_tasks else {}).items()}
 
     # --- model, meta-learner, meta-batches, the Trainer and its resume point ---
-    model = RewardEnsemble(hidden_dim=cfg.hidden_dim, num_members=cfg.ensemble_size, seed=cfg.seed)
+    model = RewardEnsemble(hidden_dim=cfg.hidden_dim, num_members=cfg.ensemble_size, seed=cfg.seed).to(device)
     learner = MetaLearner(model, cfg.algorithm, cfg.inner_lr, cfg.inner_steps, cfg.outer_lr, cfg.inner_optimizer,
                           cfg.learn_inner_lr)
     collector = MetaBatchCollector(train_pairs, cfg, seeded_generator(cfg.seed, _SAMPLER_STREAM))

@@ -52,6 +52,7 @@ from pipeline.preferences import (
     segment_return_scale,
 )
 from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model, fit_epoch
+from pipeline.devices import resolve_device
 from pipeline.rewards.model import RewardEnsemble
 
 __all__ = [
@@ -68,7 +69,7 @@ SETTINGS, STATE, MODEL, LOG = "settings.json", "training_state.pt", "reward_ense
 TRAIN_QUERIES, HELDOUT_QUERIES = "queries_train.safetensors", "queries_heldout.safetensors"
 _METRICS = ("loss_preference", "preference_nll", "accuracy")
 _LOG_COLUMNS = ("epoch", *(f"{split}/{name}" for split in ("train", "val") for name in _METRICS), "time/epoch_s")
-_RESUMABLE = ("epochs", "progress", "out")  # may differ between a run and its resumption
+_RESUMABLE = ("epochs", "progress", "out", "device")  # may differ between a run and its resumption
 _DATA_STREAM, _SHUFFLE_STREAM = 0, 1
 
 
@@ -146,7 +147,7 @@ def open_run(out: Path, settings: dict) -> None:
 
 def load_training_state(path: Path) -> dict:
     try:
-        return torch.load(path, weights_only=True)
+        return torch.load(path, weights_only=True, map_location="cpu")  # written on any device, loaded on this one
     except (RuntimeError, EOFError, OSError, pickle.UnpicklingError) as error:
         lines = str(error).strip().splitlines()
         raise ValueError(f"{path} is not a readable training state ({lines[0] if lines else type(error).__name__}); "
@@ -198,12 +199,13 @@ def train_reward_from_scratch(cfg: TrainRewardConfig) -> RewardRun:
         heldout_queries.save(out / HELDOUT_QUERIES)
     else:
         train_queries, heldout_queries = QueryTable.load(out / TRAIN_QUERIES), QueryTable.load(out / HELDOUT_QUERIES)
-    train_pairs = gather_segments(episodes, train_queries.rows, k)
-    heldout_pairs = gather_segments(episodes, heldout_queries.rows, k)
+    device = resolve_device(cfg.device)
+    train_pairs = gather_segments(episodes, train_queries.rows, k).to(device)
+    heldout_pairs = gather_segments(episodes, heldout_queries.rows, k).to(device)
     del episodes  # the pairs hold what training needs
 
     # --- model, optimizer, resume point ---
-    model = RewardEnsemble(hidden_dim=cfg.hidden_dim, num_members=cfg.ensemble_size, seed=cfg.seed)
+    model = RewardEnsemble(hidden_dim=cfg.hidden_dim, num_members=cfg.ensemble_size, seed=cfg.seed).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     shuffle = seeded_generator(cfg.seed, _SHUFFLE_STREAM)
     history: list[dict[str, float]] = []

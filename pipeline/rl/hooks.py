@@ -74,18 +74,23 @@ class ReplayBufferHook(_StatelessHook):
         replay_buffer (ReplayBuffer): the buffer, with its ``batch_size`` set.
         keys (sequence of NestedKey, optional): the entries to store, the loss's inputs;
             fewer entries make every sample cheaper. Defaults to ``None`` (all).
+        device (torch.device, optional): where each sampled minibatch goes, the loss's device, when
+            the buffer is kept elsewhere (SAC's memory-mapped buffer on the CPU). Defaults to ``None`` (as stored).
     """
 
-    def __init__(self, replay_buffer: ReplayBuffer, keys: Sequence[NestedKey] | None = None):
+    def __init__(self, replay_buffer: ReplayBuffer, keys: Sequence[NestedKey] | None = None,
+                 device: torch.device | str | None = None):
         self.replay_buffer = replay_buffer
         self.keys = None if keys is None else list(keys)
+        self.device = None if device is None or torch.device(device).type == "cpu" else torch.device(device)
 
     def extend(self, batch: TensorDictBase) -> None:
         batch = batch if self.keys is None else batch.select(*self.keys)
         self.replay_buffer.extend(batch.reshape(-1))
 
     def sample(self, batch: TensorDictBase) -> TensorDictBase:
-        return self.replay_buffer.sample()
+        sample = self.replay_buffer.sample()
+        return sample if self.device is None else sample.to(self.device, non_blocking=True)
 
     def register(self, trainer: Trainer, name: str = "replay_buffer") -> None:
         trainer.register_op("batch_process", self.extend)
@@ -302,11 +307,12 @@ class Evaluation(TrainerHookBase):
     def evaluate(self) -> dict[str, float | bool]:
         """Run the evaluation episodes now and return the metrics (and ``log_pbar``, for the Trainer)."""
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            rollout = self.env.rollout(
-                self.max_episode_steps, self.policy, break_when_any_done=False, break_when_all_done=True
+            rollout = self.env.rollout(  # the policy may sit on a GPU: steps cross to its device and back
+                self.max_episode_steps, self.policy, break_when_any_done=False, break_when_all_done=True,
+                auto_cast_to_device=True,
             )
             if self.video_env is not None:
-                self.video_env.rollout(self.video_steps, self.policy)
+                self.video_env.rollout(self.video_steps, self.policy, auto_cast_to_device=True)
                 self.video_env.transform.dump()
         steps = rollout.shape[-1]
         success = rollout.get(("next", "success")).reshape(-1, steps).amax(-1)

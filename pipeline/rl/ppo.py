@@ -54,6 +54,7 @@ from torchrl.record.loggers import Logger
 from torchrl.trainers import DefaultOptimizationStepper, LRSchedulerHook, Trainer
 
 from pipeline.data.episodes import dataset_bytes
+from pipeline.devices import resolve_device
 from pipeline.envs import ENV_BYTES, MAX_EPISODE_STEPS, PROCESS_BYTES, make_batched_env, make_env, make_multitask_env
 from pipeline.io import read_config_yaml, write_bytes_atomic
 from pipeline.rl.hooks import (
@@ -75,7 +76,7 @@ __all__ = ["check_run_dir", "write_run_config", "envs_and_batch_bytes", "memory_
 
 SHAPED_REWARD_KEY = ("next", "shaped_reward")  # a subgoal run's reward before return scaling
 EVAL_SEED_OFFSET = 10_000  # evaluation envs draw other goals than the training envs
-RESUMABLE_KEYS = {"progress", "collector.total_frames"}  # may change when a run resumes
+RESUMABLE_KEYS = {"progress", "collector.total_frames", "device"}  # may change when a run resumes
 #: memory of one collected frame with what training adds to it (GAE's outputs, the minibatch buffer's copy):
 #: ~450 B collected on reach-v3 (with or without a subgoal reward), counted twice.
 FRAME_BYTES = 1024
@@ -181,7 +182,7 @@ def make_ppo_trainer(cfg) -> Trainer:
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.num_threads)
-    run_dir = Path(cfg.run_dir)
+    run_dir, device = Path(cfg.run_dir), resolve_device(cfg.device)
 
     # ---- env, and the reward PPO learns from, computed once per collected batch
     env = make_ppo_env(cfg, cfg.env.num_envs, cfg.seed)
@@ -195,19 +196,21 @@ def make_ppo_trainer(cfg) -> Trainer:
         cfg.model.distribution, cfg.model.init_log_std, obs_norm,
     )
     critic = make_critic(observation_dim, cfg.model.hidden_sizes, cfg.model.activation, obs_norm)
+    actor, critic = actor.to(device), critic.to(device)
 
     # ---- collector: 2048 frames per batch, sampled actions; it steps ``actor`` itself (one
-    # process, one device), so the collector needs no weight-update hook
+    # process), so the collector needs no weight-update hook. Envs, the batch and the reward
+    # transform stay on the CPU; only the policy's inputs and actions cross to the device.
     collector = Collector(
         env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=cfg.collector.total_frames,
-        postproc=reward,
+        postproc=reward, env_device="cpu", policy_device=device, storing_device="cpu",
     )
 
     # ---- buffer: one batch, minibatches drawn without replacement (a fresh order every epoch);
     # a plain ReplayBuffer of TensorDicts: no priorities, so no "index" entry written per sample (~40 us less)
     minibatch_size = cfg.collector.frames_per_batch // cfg.optim.num_minibatches
     buffer = ReplayBuffer(
-        storage=LazyTensorStorage(cfg.collector.frames_per_batch),
+        storage=LazyTensorStorage(cfg.collector.frames_per_batch, device=device),
         sampler=SamplerWithoutReplacement(),
         batch_size=minibatch_size,
     )
@@ -254,7 +257,9 @@ def make_ppo_trainer(cfg) -> Trainer:
         save_trainer_interval=cfg.checkpoint.every_frames,
         auto_log_optim_steps=False,  # OptimizationStats logs them under train/
     )
-    # batch_process: advantages first, then the buffer copies the entries the loss reads
+    # batch_process: to the device, advantages, then the buffer copies the entries the loss reads
+    if device.type != "cpu":
+        trainer.register_op("batch_process", lambda batch: batch.to(device, non_blocking=True))
     trainer.register_op("batch_process", functools.partial(estimate_advantages, critic=critic, gae=gae))
     ReplayBufferHook(buffer, keys=loss_inputs(loss)).register(trainer)
     if obs_norm is not None:

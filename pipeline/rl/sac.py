@@ -50,6 +50,7 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SoftUpdate
 from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
+from pipeline.devices import resolve_device
 from pipeline.envs import ACTION_DIM, MUJOCO_STATE_KEY, OBS_DIM, make_batched_env
 from pipeline.rl.feedback import EpisodeIndex, FeedbackHook, StateEntropyReward
 from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, ReplayBufferHook, make_logger, resume
@@ -184,7 +185,7 @@ def make_sac_trainer(cfg) -> Trainer:
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.num_threads)
-    run_dir = Path(cfg.run_dir)
+    run_dir, device = Path(cfg.run_dir), resolve_device(cfg.device)
 
     # ---- env, and the learned reward (if any) that relabels each collected batch
     env = make_sac_env(cfg, cfg.env.num_envs, cfg.seed)
@@ -195,12 +196,14 @@ def make_sac_trainer(cfg) -> Trainer:
     # ---- models: tanh-Gaussian actor, two Q networks (SACLoss clones the second and the targets)
     actor = make_sac_actor(observation_dim, action_spec, cfg.model.hidden_sizes, cfg.model.activation)
     qvalue = make_sac_qvalue(observation_dim, action_spec.shape[-1], cfg.model.hidden_sizes, cfg.model.activation)
+    actor, qvalue = actor.to(device), qvalue.to(device)
 
     # ---- collector: uniformly random actions for the first init_random_frames, then the sampled policy;
-    # the learned reward labels each batch with the model's current weights
+    # the learned reward labels each batch with the model's current weights. Envs, batches, the buffer and the
+    # learned reward stay on the CPU; the policy's inputs and actions, and each sampled minibatch, cross to the device
     collector = Collector(
         env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=cfg.collector.total_frames,
-        init_random_frames=cfg.collector.init_random_frames,
+        init_random_frames=cfg.collector.init_random_frames, env_device="cpu", policy_device=device, storing_device="cpu",
         postproc=None if reward is None else CollectedBatches(reward),
     )
 
@@ -209,7 +212,7 @@ def make_sac_trainer(cfg) -> Trainer:
 
     # ---- loss: clipped double-Q SAC with a learned temperature; the TD(0) target bootstraps
     # unless ``terminated`` (Meta-World only truncates)
-    loss = make_sac_loss(actor, qvalue, action_spec, cfg.loss.gamma, cfg.loss.alpha_init, cfg.loss.target_entropy)
+    loss = make_sac_loss(actor, qvalue, action_spec, cfg.loss.gamma, cfg.loss.alpha_init, cfg.loss.target_entropy).to(device)
     target_updater = SoftUpdate(loss, tau=cfg.optim.tau)
 
     # ---- optimiser: one Adam over actor, critics and log_alpha (see the module docstring); fused,
@@ -244,7 +247,7 @@ def make_sac_trainer(cfg) -> Trainer:
     EpisodeIndex(cfg.env.num_envs).register(trainer)
     keys = [key for key in BUFFER_KEYS if cfg.reward.kind != "env" or key != ("next", "env_reward")]  # env: no copy
     keys += [MUJOCO_STATE_KEY] if records_state(cfg) else []  # what a person's clips are rendered from
-    ReplayBufferHook(buffer, keys=keys).register(trainer)
+    ReplayBufferHook(buffer, keys=keys, device=device).register(trainer)
     trainer.register_op("post_optim", target_updater.step)  # after every update, as PEBBLE
     if cfg.feedback.unsupervised_frames:  # PEBBLE's state-entropy phase after the random frames
         until = cfg.collector.init_random_frames + cfg.feedback.unsupervised_frames
