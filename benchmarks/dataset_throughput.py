@@ -1,7 +1,7 @@
 """Dataset throughput: the preference-set builder versus a naive gymnasium loop of the same experts.
 
 Both produce the same work: goal shards of one task, each the recipe's policy mix (by default
-seed 003's 52 episodes: 15 expert, 25 expert for another goal, 10 other-task experts, 2
+report 003's 52 episodes: 15 expert, 25 expert for another goal, 10 other-task experts, 2
 random), Gaussian action noise 0.1, ``--steps`` steps per episode. The naive loop steps one
 gymnasium env per goal shard with metaworld's scripted policies in plain Python and saves
 each shard's arrays with ``np.savez``; the builder is ``build_preference_set`` (TorchRL

@@ -1,4 +1,4 @@
-# rewardpipe dataset: seed 003's preference set (after HS22), one resumable collect_episodes shard per task and goal variation.
+# rewardpipe dataset: report 003's preference set (after HS22), one resumable collect_episodes shard per task and goal variation.
 # The defaults are the full recipe; run the same command again to resume a killed build.
 # A small set: rewardpipe dataset train_tasks=[reach-v3] valid_tasks=[drawer-open-v3] num_goals=2 max_episode_steps=20
 defaults:
@@ -29,7 +29,7 @@ policy_mix:               # episodes per goal variation and behaviour policy, sp
   expert_other_goal: 25   # the same expert acting for another goal variation of the task
   other_task_expert: 10   # another task's expert (drawn per inner shard of num_envs episodes)
   random: 2               # uniform random actions
-action_noise_std: 0.1     # Gaussian action noise of train and valid (seed 003 and HS22: 0.1)
+action_noise_std: 0.1     # Gaussian action noise of train and valid (report 003 and HS22: 0.1)
 prior_policy_mix:         # episodes per goal variation of valid_prior, the prior policy's clean data
   expert: 1               # a noise-free scripted expert is deterministic on one goal: more episodes would be copies
 prior_action_noise_std: 0.0   # clean: no action noise

@@ -51,7 +51,7 @@ optim:
   max_grad_norm: 0.5      # clip of the global gradient norm
 
 reward:
-  kind: env               # env: the task's own reward (vanilla PPO) | subgoal: + SubgoalReward (seed 000); pipeline/rl/rewards.py
+  kind: env               # env: the task's own reward (vanilla PPO) | subgoal: + SubgoalReward (report 000); pipeline/rl/rewards.py
   subgoal:                # SubgoalReward (transforms/subgoal_reward.py), used when kind: subgoal
     distance: mse         # cosine (the report's best) | mse
     mse_sign: negative    # negative: phi = -MSE, rewards approaching the subgoal | report: phi = +MSE, the report's sign

@@ -706,7 +706,7 @@ class TrainSACConfig:
 
 @dataclass
 class DatasetConfig:
-    """``rewardpipe dataset`` (configs/dataset.yaml): seed 003's preference set, sharded per task and goal."""
+    """``rewardpipe dataset`` (configs/dataset.yaml): report 003's preference set, sharded per task and goal."""
 
     root: str = MISSING
     seed: int = MISSING

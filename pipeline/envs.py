@@ -469,7 +469,7 @@ def make_multitask_env(
     num_workers: int = 1,
     max_episode_steps: int = MAX_EPISODE_STEPS,
 ) -> TransformedEnv:
-    """Several tasks in one batch, ``num_envs // len(tasks)`` envs each, the task's one-hot id appended (seed 000).
+    """Several tasks in one batch, ``num_envs // len(tasks)`` envs each, the task's one-hot id appended (report 000).
 
     Batch shape ``[len(tasks), num_envs // len(tasks)]``: row ``i`` runs ``tasks[i]``, its
     observation is ``OBS_DIM + len(tasks)`` floats, the last ones :class:`~transforms.TaskOneHot`'s

@@ -1,6 +1,6 @@
-"""Meta-World's scripted experts as TorchRL policies, and the behaviour policies of seed 003.
+"""Meta-World's scripted experts as TorchRL policies, and the behaviour policies of report 003.
 
-Seed 003 (after HS22) collects each task's episodes with a mix of behaviours:
+Report 003 (after HS22) collects each task's episodes with a mix of behaviours:
 the task's own expert on the episode's goal, the same expert acting for another goal
 variation, another task's expert, and uniform random actions, all with Gaussian action
 noise (std 0.1). :func:`make_behaviour_policy` builds any of them by label.

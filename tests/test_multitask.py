@@ -1,4 +1,4 @@
-"""Multi-task PPO (seed 000): the batched env of several tasks, per-row task ids and planners, a short run, config errors."""
+"""Multi-task PPO (report 000): the batched env of several tasks, per-row task ids and planners, a short run, config errors."""
 import metaworld
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""PreferenceReward: the learned reward r̂(s, a) of a preference-trained model (seed 003)."""
+"""PreferenceReward: the learned reward r̂(s, a) of a preference-trained model (report 003)."""
 from __future__ import annotations
 
 import torch

@@ -1,4 +1,4 @@
-"""Reward from an expert path planner's predicted subgoals (seed 000)."""
+"""Reward from an expert path planner's predicted subgoals (report 000)."""
 from __future__ import annotations
 
 from collections.abc import Sequence

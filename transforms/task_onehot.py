@@ -1,4 +1,4 @@
-"""TaskOneHot: tells a multi-task policy which task it is acting in (seed 000, Implementation)."""
+"""TaskOneHot: tells a multi-task policy which task it is acting in (report 000, Implementation)."""
 from __future__ import annotations
 
 from collections.abc import Sequence

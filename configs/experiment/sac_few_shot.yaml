@@ -1,5 +1,5 @@
 # @package _global_
-# Few-shot from the meta-init (seed 003): the pretrained ensemble re-adapted with SGD on all labels so far,
+# Few-shot from the meta-init (report 003): the pretrained ensemble re-adapted with SGD on all labels so far,
 # the same 100 queries in 10 sessions as sac_pebble. Set the meta-init: reward.preference.path=runs/pretrain/.../reward_ensemble.safetensors
 defaults:
   - override /learner: sac

@@ -1,4 +1,4 @@
-"""Episodes on disk: collecting them with TorchRL's Collector, reading them back, and seed 003's sets."""
+"""Episodes on disk: collecting them with TorchRL's Collector, reading them back, and report 003's sets."""
 from pipeline.data.collect import collect_episodes, shard_plan
 from pipeline.data.episodes import DatasetError, EpisodeDataset, load_episodes
 from pipeline.data.preference_sets import PreferenceSetRecipe, build_preference_set, load_task_episodes

@@ -59,7 +59,7 @@ __all__ = ["ROLLOUT_ENVS", "collect_episodes", "collection_bytes", "release_env_
 #: The most episodes stepped side by side in one rollout (whole shards, at least one shard), keyed by
 #: whether the rows share one MuJoCo model (:func:`_rows_share_a_model`). Each rollout pays TorchRL's
 #: cost per batched step (~0.25 ms) 500 times, and each extra row makes every row's MuJoCo step slower
-#: (the rows' data, and models if they own them, fall out of cache). Seed 003's 52-episode goal shard
+#: (the rows' data, and models if they own them, fall out of cache). Report 003's 52-episode goal shard
 #: (shards of 5), timed interleaved in one process: on a shared model one rollout of 52 rows takes ~4%
 #: less time than two (25 + 27); with own models 27 was the best of 10/20/27/36/52 (~5% ahead of 20).
 ROLLOUT_ENVS = {True: 52, False: 27}
@@ -271,7 +271,7 @@ def _rows_share_a_model(goal_index: int | None) -> bool:
     Meta-World writes a reset's object and goal positions into its model (``body_pos``,
     ``site_pos``); with one goal variation they are the same numbers for every row (``set_task``
     freezes the random vector), and a rollout resets all its rows before stepping any. Sharing
-    gives the same data (test) in ~4% less time per goal shard of seed 003: no ~20 MB model copied
+    gives the same data (test) in ~4% less time per goal shard of report 003: no ~20 MB model copied
     per env, and rows stepped in turn read one model instead of one each. Random goals differ per row.
     """
     return goal_index is not None

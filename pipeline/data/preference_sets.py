@@ -1,4 +1,4 @@
-"""Seed 003's preference datasets (after HS22): tasks x goal variations x a mix of behaviour policies.
+"""Report 003's preference datasets (after HS22): tasks x goal variations x a mix of behaviour policies.
 
 A set is a folder of independent goal shards, each one :func:`~pipeline.data.collect_episodes`
 dataset of one task on one fixed goal variation::
@@ -422,7 +422,7 @@ def build_preference_set(
 
     Args:
         root (path): the set's folder; an unfinished set with the same recipe is resumed.
-        recipe (PreferenceSetRecipe, optional): Defaults to seed 003's full recipe.
+        recipe (PreferenceSetRecipe, optional): Defaults to report 003's full recipe.
         num_workers (int, optional): goal shards collected at once. With ``backend="process"``,
             1 runs them in this process and more in a spawn-context process pool. Defaults to 1.
         backend (str, optional): ``"process"`` (one machine) or ``"ray"`` (the same job as

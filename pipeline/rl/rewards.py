@@ -32,7 +32,7 @@ def _env_reward(cfg: Any, *, task: str, seed: int) -> None:
 
 
 def _subgoal_reward(cfg: Any, *, task: str | Sequence[str], seed: int) -> Transform:
-    """``kind: subgoal``: the env's reward plus SubgoalReward from an expert path planner (seed 000).
+    """``kind: subgoal``: the env's reward plus SubgoalReward from an expert path planner (report 000).
 
     For a multi-task run (``task`` a list) one planner per task, chosen per row by its one-hot
     id (:class:`~pipeline.planners.multi_task.PerTaskPlanner`); planners that do not depend on the
@@ -69,7 +69,7 @@ def _subgoal_reward(cfg: Any, *, task: str | Sequence[str], seed: int) -> Transf
 
 
 def _preference_reward(cfg: Any, *, task: str, seed: int) -> Transform:
-    """``kind: preference``: PreferenceReward over a saved reward ensemble, or a fresh one (seed 003; SAC's section)."""
+    """``kind: preference``: PreferenceReward over a saved reward ensemble, or a fresh one (report 003; SAC's section)."""
     from pipeline.rewards.model import RewardEnsemble
     from transforms import PreferenceReward
 

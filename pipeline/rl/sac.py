@@ -1,4 +1,4 @@
-"""SAC on a Meta-World task, from TorchRL parts on TorchRL's Trainer (seed 003's learner).
+"""SAC on a Meta-World task, from TorchRL parts on TorchRL's Trainer (report 003's learner).
 
 The algorithm and its defaults are PEBBLE's / HS22's SAC (configs/train_sac.yaml): Adam
 at 3e-4 for actor, critics and temperature, minibatches of 512 from a replay buffer,
