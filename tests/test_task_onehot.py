@@ -7,6 +7,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, LazyTensorStorage, ReplayBuffer, Unbounded
 from torchrl.envs import Compose, ParallelEnv, SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
+from torchrl.modules import ValueOperator
 
 from pipeline.envs import OBS_DIM, make_batched_env, make_env
 from transforms import TaskOneHot
@@ -92,3 +93,32 @@ def test_bad_arguments(task_index, num_tasks, message):
 
 def test_state_dict_carries_the_id():
     assert TaskOneHot(1, 3).state_dict()["one_hot"].tolist() == [0, 1, 0]
+
+
+def test_on_top_of_a_parallel_env_specs_and_values():
+    """Trans-parallel: on top of make_batched_env's ParallelEnv of two worker processes."""
+    env = TransformedEnv(make_batched_env("reach-v3", num_envs=2, seed=0, num_workers=2), TaskOneHot(1, 3))
+    try:
+        check_env_specs(env)
+        td = env.rollout(2)
+        assert td["observation"].shape == (2, 1, 2, OBS_DIM + 3)
+        assert td["next", "observation"][..., -3:].reshape(-1, 3).tolist() == [[0.0, 1.0, 0.0]] * 4
+    finally:
+        env.close()
+
+
+def test_in_compose_without_an_env():
+    obs = torch.randn(2, 3)
+    out = Compose(TaskOneHot(0, 2), TaskOneHot(1, 3))(TensorDict(observation=obs, batch_size=[2]))["observation"]
+    torch.testing.assert_close(out, torch.cat([obs, torch.tensor([[1.0, 0.0, 0.0, 1.0, 0.0]]).expand(2, 5)], -1))
+
+
+def test_in_nn_sequential_before_a_critic():
+    critic = ValueOperator(torch.nn.Linear(OBS_DIM + 2, 1), in_keys=["observation"])
+    torch.nn.init.zeros_(critic.module.weight)
+    torch.nn.init.zeros_(critic.module.bias)
+    with torch.no_grad():
+        critic.module.weight[0, -1] = 2.0  # the value reads the second task's id only
+    seq = torch.nn.Sequential(TaskOneHot(1, 2), critic)
+    out = seq(TensorDict(observation=torch.randn(3, OBS_DIM), batch_size=[3]))
+    assert out["state_value"].tolist() == [[2.0]] * 3
