@@ -26,6 +26,9 @@ env:
 collector:
   frames_per_batch: 2048  # frames per update, all envs together (CleanRL: num_envs * num_steps = 2048)
   total_frames: 20480     # a quick start (10 batches); CleanRL's default is 1000000
+  backend: local          # local: one Collector in the learner's process | ray: TorchRL's RayCollector (pip install 'rewardpipe[ray]')
+  num_collectors: 1       # ray: worker processes, each stepping num_envs / num_collectors envs (must divide env.num_envs)
+  ray_address: null       # ray: a running cluster to join (host:6379, or auto on one of its nodes); null: a local Ray instance
 
 model:
   hidden_sizes: [64, 64]  # hidden widths of the actor and of the (separate) critic

@@ -4,7 +4,8 @@ Usage::
 
     rewardpipe collect task=drawer-open-v3 policy_mix.expert=10
     rewardpipe collect -m seed=0,1,2          # Hydra multirun: a sweep over seeds
-    rewardpipe dataset num_workers=2          # seed 003's preference set, resumable
+    rewardpipe train -m seed=1,2,3 hydra/launcher=joblib   # the sweep's jobs side by side on this machine's cores
+    rewardpipe dataset num_workers=2          # report 003's preference set, resumable
     rewardpipe train learner=sac env.task=drawer-open-v3   # SAC (PPO is the default learner)
     rewardpipe train +experiment=sac_pebble seed=1       # SAC with online feedback (PEBBLE from scratch)
     rewardpipe train-reward task=drawer-open-v3 num_train_pairs=500
@@ -15,22 +16,25 @@ Usage::
 
 Every combination of overrides is composed and checked before the first job starts, so a
 key that does not exist, a value of the wrong type or range, or an unknown task is one
-line on stderr and exit code 2, with no traceback and no work done.
+line on stderr and exit code 2, with no traceback and no work done. Hydra's launchers
+(``hydra/launcher=joblib | ray | ray_cluster``) run a sweep's jobs in other processes; what each
+job's process needs is in :mod:`pipeline.launchers`.
 """
 from __future__ import annotations
 
 import difflib
 import functools
 import itertools
-import logging
 import sys
 from collections.abc import Callable, Sequence
 
 from hydra import compose, initialize_config_module
+from hydra.core.global_hydra import GlobalHydra
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import DictConfig
 
 from pipeline.config import register_schemas, to_config
+from pipeline.launchers import mark_launching_process, prepare_job_process, signals_to_workers
 
 __all__ = ["main", "COMMANDS"]
 
@@ -249,7 +253,32 @@ def check_command_line(command: str, overrides: Sequence[str]) -> list:
     return checked
 
 
+def launcher_of(command: str, overrides: Sequence[str]) -> str:
+    """The ``_target_`` of the Hydra launcher the command line picks; :class:`ConfigError` for a bad launcher override.
+
+    Hydra's own overrides (``hydra/launcher=joblib``, ``hydra.launcher.n_jobs=2``) are composed here, so a
+    wrong one is one line before any job starts, like every other key.
+    """
+    register_schemas()
+    plain = [o for o in overrides if o not in HYDRA_FLAGS]
+    parsed = OverridesParser.create().parse_overrides(plain)
+    hydra_overrides = [o.input_line for o in parsed if o.is_hydra_override() and not o.is_sweep_override()]
+    with initialize_config_module(config_module=CONFIG_MODULE, version_base="1.3"):
+        launchers = GlobalHydra.instance().config_loader().get_group_options("hydra/launcher")
+        for override in parsed:
+            if override.key_or_group == "hydra/launcher" and override.value() not in launchers:
+                extra = "" if "ray" in launchers else " (ray and ray_cluster need the ray extra: pip install -e '.[ray]')"
+                raise ConfigError(f"unknown launcher {override.value()!r} in {override.input_line!r}; launchers: {', '.join(launchers)}{extra}")
+        try:
+            cfg = compose(config_name=config_name(command), overrides=[*_group_overrides(plain), *hydra_overrides],
+                          return_hydra_config=True)
+        except Exception as error:
+            raise ConfigError(f"bad override: {_first_line(error)}") from None
+    return cfg.hydra.launcher._target_
+
+
 def _job(command: str, cfg: DictConfig) -> None:
+    prepare_job_process()
     try:
         COMMANDS[command](to_config(config_name(command), cfg))
     except ValueError as error:  # bad input found while running (e.g. a dataset of other settings)
@@ -284,11 +313,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         check_command_line(command, overrides)
+        launcher = launcher_of(command, overrides)
     except ConfigError as error:
         print(f"rewardpipe {command}: error: {error}", file=sys.stderr)
         return 2
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
-    _run_with_hydra(command, overrides)
+    mark_launching_process()
+    multirun = any(o in HYDRA_FLAGS for o in overrides)
+    with signals_to_workers(launcher if multirun else None):
+        _run_with_hydra(command, overrides)
     return 0
 
 

@@ -142,7 +142,39 @@ class PPOEnvConfig:
 
 
 @dataclass
-class PPOCollectorConfig:
+class CollectionConfig:
+    """Where the training configs' ``collector`` steps its envs (pipeline/rl/collection.py); PPO's and SAC's sections extend it."""
+
+    backend: str = "local"
+    num_collectors: int = 1
+    ray_address: Optional[str] = None
+
+    def check(self, env) -> None:
+        """Backend, collector count and ray, checked from the top-level schema (as :meth:`RewardConfig.check`)."""
+        import importlib.util
+
+        from pipeline.rl.collection import BACKENDS
+
+        if self.backend not in BACKENDS:
+            raise ValueError(f"collector.backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        if self.num_collectors < 1 or env.num_envs % self.num_collectors:
+            raise ValueError(f"collector.num_collectors={self.num_collectors} must be >= 1 and divide env.num_envs={env.num_envs}")
+        if self.backend == "local":
+            if self.num_collectors != 1:
+                raise ValueError(f"collector.num_collectors={self.num_collectors} needs collector.backend=ray "
+                                 "(local collects in the learner's process)")
+            return
+        if importlib.util.find_spec("ray") is None:
+            raise ImportError("collector.backend=ray needs ray, which is not installed: pip install 'rewardpipe[ray]'")
+        if env.num_workers != 1:
+            raise ValueError(f"env.num_workers={env.num_workers} must be 1 with collector.backend=ray: "
+                             "each collector is one process; spread the envs with collector.num_collectors")
+        if getattr(env, "tasks", None) is not None:
+            raise ValueError("env.tasks (a multi-task run) collects with collector.backend=local only, got collector.backend=ray")
+
+
+@dataclass
+class PPOCollectorConfig(CollectionConfig):
     """``collector`` section of :class:`TrainPPOConfig`."""
 
     frames_per_batch: int = MISSING
@@ -369,6 +401,7 @@ class TrainPPOConfig:
         _at_least("env.num_workers", env.num_workers, 1)
         if env.num_envs % env.num_workers:
             raise ValueError(f"env.num_workers={env.num_workers} must divide env.num_envs={env.num_envs}")
+        collector.check(env)
         check_episode_steps(env.max_episode_steps, "env.max_episode_steps")
         if env.clip <= 0:
             raise ValueError(f"env.clip must be > 0, got {env.clip}")
@@ -432,7 +465,7 @@ class SACEnvConfig:
 
 
 @dataclass
-class SACCollectorConfig:
+class SACCollectorConfig(CollectionConfig):
     """``collector`` section of :class:`TrainSACConfig`."""
 
     frames_per_batch: int = MISSING
@@ -588,6 +621,7 @@ class TrainSACConfig:
         if env.num_envs % env.num_workers or self.eval.num_episodes % env.num_workers:
             raise ValueError(f"env.num_workers={env.num_workers} must divide env.num_envs={env.num_envs} "
                              f"and eval.num_episodes={self.eval.num_episodes}")
+        collector.check(env)
         frames = collector.frames_per_batch
         if frames < 1 or frames % env.num_envs:
             raise ValueError(f"collector.frames_per_batch={frames} must be a positive multiple of env.num_envs={env.num_envs}")

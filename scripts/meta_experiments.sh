@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Seed 003's meta-learning experiments on CPU, then the report's Figures 3-8:
+# Report 003's meta-learning experiments on CPU, then the report's Figures 3-8:
 # 1. pre-train a reward ensemble with MAML, Reptile and iterated MAML on the set's train tasks
 #    (sized to about 8 minutes each on one core; outer_steps are overridable below);
 # 2. adapt each meta-init and a from-scratch ensemble to two valid tasks from K = 10, 25, 50, 100
@@ -8,12 +8,15 @@
 # Every step resumes or redoes only what is missing: pretrain resumes from its checkpoint, and
 # a rerun of adapt rewrites the same result.json (same seed, same pairs).
 #   SET=data/preference_sets/seed0 bash scripts/meta_experiments.sh
+#   LAUNCHER=joblib bash scripts/meta_experiments.sh   # step 2's adapt runs side by side (README: Scaling out)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RP=${REWARDPIPE:-.venv/bin/rewardpipe}
 SET=${SET:-data/preference_sets/seed0}
 TASKS=${TASKS:-drawer-open-v3,lever-pull-v3}
 OUT=${OUT:-runs/meta}
+LAUNCHER=${LAUNCHER:-basic}   # Hydra's launcher of the adapt sweeps: basic (one run after another) | joblib | ray | ray_cluster
+LAUNCHER_ARGS=${LAUNCHER_ARGS:-}   # its settings, e.g. hydra.launcher.n_jobs=2 (joblib's default: every core)
 # CPU-sized pre-training: 5 tasks x (32 support + 32 query) pairs per outer step (the report: 64 + 64);
 # measured CPU s per outer step (benchmarks/meta_step.py --pairs 32): maml 0.75, reptile (5 inner) 0.94,
 # iterated MAML (3 inner) 1.64, so each run below is about 7-8 min of one core (wall time grows with load).
@@ -32,7 +35,7 @@ for init in scratch maml reptile iterated_maml; do
   checkpoint=$([ $init = scratch ] && echo scratch || echo $OUT/pretrain/$init/reward_ensemble.safetensors)
   $RP adapt -m dataset_root=$SET init=$checkpoint task=$TASKS num_queries=10,25,50,100 prior=none,reweighted \
       seed=0,1,2 "out=$OUT/adapt/\${task}/$init/\${method}-K\${num_queries}-\${prior}-seed\${seed}" \
-      hydra.sweep.dir=$OUT/adapt-multirun/$init
+      hydra.sweep.dir=$OUT/adapt-multirun/$init hydra/launcher=$LAUNCHER $LAUNCHER_ARGS
 done
 
 # 3. Figures 3-8: <task>_<prior>_<method>.png/.pdf, table.csv, queries_saved.csv

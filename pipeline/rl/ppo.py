@@ -44,7 +44,6 @@ from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.checkpoint import Checkpoint, CheckpointRotation
-from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
 from torchrl.envs import ClipTransform, Compose, RenameTransform, TransformedEnv
 from torchrl.objectives import ClipPPOLoss
@@ -57,6 +56,7 @@ from pipeline.data.episodes import dataset_bytes
 from pipeline.devices import resolve_device
 from pipeline.envs import ENV_BYTES, MAX_EPISODE_STEPS, PROCESS_BYTES, make_batched_env, make_env, make_multitask_env
 from pipeline.io import read_config_yaml, write_bytes_atomic
+from pipeline.rl.collection import learner_envs, make_collector, register_weight_pushes
 from pipeline.rl.hooks import (
     EpisodeStats,
     Evaluation,
@@ -76,7 +76,8 @@ __all__ = ["check_run_dir", "write_run_config", "envs_and_batch_bytes", "memory_
 
 SHAPED_REWARD_KEY = ("next", "shaped_reward")  # a subgoal run's reward before return scaling
 EVAL_SEED_OFFSET = 10_000  # evaluation envs draw other goals than the training envs
-RESUMABLE_KEYS = {"progress", "collector.total_frames", "device"}  # may change when a run resumes
+RESUMABLE_KEYS = {"progress", "collector.total_frames", "collector.ray_address", "device"}  # may change when a run resumes
+ADDED_KEYS = {"collector.backend": "local", "collector.num_collectors": 1}  # newer than some run dirs: what their runs had
 #: memory of one collected frame with what training adds to it (GAE's outputs, the minibatch buffer's copy):
 #: ~450 B collected on reach-v3 (with or without a subgoal reward), counted twice.
 FRAME_BYTES = 1024
@@ -87,6 +88,8 @@ def envs_and_batch_bytes(cfg) -> int:
     evaluates = bool(cfg.eval.every_frames)
     envs = cfg.env.num_envs + (cfg.eval.num_episodes if evaluates else 0)
     workers = cfg.env.num_workers * (1 + evaluates) if cfg.env.num_workers > 1 else 0
+    if cfg.collector.backend == "ray" and not cfg.collector.ray_address:
+        workers += cfg.collector.num_collectors  # the collectors' Ray workers, on this machine
     return envs * ENV_BYTES + workers * PROCESS_BYTES + cfg.collector.frames_per_batch * FRAME_BYTES
 
 
@@ -185,7 +188,7 @@ def make_ppo_trainer(cfg) -> Trainer:
     run_dir, device = Path(cfg.run_dir), resolve_device(cfg.device)
 
     # ---- env, and the reward PPO learns from, computed once per collected batch
-    env = make_ppo_env(cfg, cfg.env.num_envs, cfg.seed)
+    env = make_ppo_env(cfg, learner_envs(cfg), cfg.seed)
     reward, return_scaling = make_ppo_reward(cfg, env)
     observation_dim = env.observation_spec["observation"].shape[-1]
 
@@ -198,13 +201,12 @@ def make_ppo_trainer(cfg) -> Trainer:
     critic = make_critic(observation_dim, cfg.model.hidden_sizes, cfg.model.activation, obs_norm)
     actor, critic = actor.to(device), critic.to(device)
 
-    # ---- collector: 2048 frames per batch, sampled actions; it steps ``actor`` itself (one
-    # process), so the collector needs no weight-update hook. Envs, the batch and the reward
-    # transform stay on the CPU; only the policy's inputs and actions cross to the device.
-    collector = Collector(
-        env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=cfg.collector.total_frames,
-        postproc=reward, env_device="cpu", policy_device=device, storing_device="cpu",
-    )
+    # ---- collector: 2048 frames per batch, sampled actions. Local: it steps ``actor`` itself (one
+    # process), so the collector needs no weight update; envs, the batch and the reward transform
+    # stay on the CPU, only the policy's inputs and actions cross to the device. Ray: workers step
+    # CPU copies of ``actor``, sent its weights after every batch (pipeline/rl/collection.py);
+    # the reward still runs here, on each gathered batch.
+    collector = make_collector(cfg, env, actor, functools.partial(make_ppo_env, cfg), postproc=reward, device=device)
 
     # ---- buffer: one batch, minibatches drawn without replacement (a fresh order every epoch);
     # a plain ReplayBuffer of TensorDicts: no priorities, so no "index" entry written per sample (~40 us less)
@@ -283,6 +285,7 @@ def make_ppo_trainer(cfg) -> Trainer:
             eval_env, actor, every_frames=cfg.eval.every_frames, max_episode_steps=cfg.env.max_episode_steps,
             video_env=video_env, video_steps=cfg.eval.video_steps, task_names=task_names,
         ).register(trainer)
+    register_weight_pushes(trainer, actor)  # ray: after ObservationStatsHook, so each batch sees the updated statistics
     resume(trainer)
     return trainer
 
@@ -307,7 +310,7 @@ def check_run_dir(cfg) -> None:
         return
     saved = _flat(OmegaConf.to_container(read_config_yaml(path)))
     current = _flat(OmegaConf.to_container(OmegaConf.structured(cfg)))
-    changed = sorted(k for k in saved.keys() | current.keys() if saved.get(k) != current.get(k))
+    changed = sorted(k for k in saved.keys() | current.keys() if saved.get(k, ADDED_KEYS.get(k)) != current.get(k))
     changed = [key for key in changed if key not in RESUMABLE_KEYS]
     if changed:
         raise ValueError(

@@ -35,6 +35,7 @@ feedback, the reward model and every label so far. Running the same config resum
 """
 from __future__ import annotations
 
+import functools
 import random
 from pathlib import Path
 
@@ -43,7 +44,6 @@ import torch
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.checkpoint import Checkpoint, CheckpointRotation
-from torchrl.collectors import Collector
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 from torchrl.envs import TransformedEnv
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
@@ -52,6 +52,7 @@ from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
 from pipeline.devices import resolve_device
 from pipeline.envs import ACTION_DIM, MUJOCO_STATE_KEY, OBS_DIM, make_batched_env
+from pipeline.rl.collection import learner_envs, make_collector, register_weight_pushes
 from pipeline.rl.feedback import EpisodeIndex, FeedbackHook, StateEntropyReward
 from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, ReplayBufferHook, make_logger, resume
 from pipeline.rl.models import ACTIVATIONS
@@ -188,7 +189,7 @@ def make_sac_trainer(cfg) -> Trainer:
     run_dir, device = Path(cfg.run_dir), resolve_device(cfg.device)
 
     # ---- env, and the learned reward (if any) that relabels each collected batch
-    env = make_sac_env(cfg, cfg.env.num_envs, cfg.seed)
+    env = make_sac_env(cfg, learner_envs(cfg), cfg.seed)
     reward = make_sac_reward(cfg, env)
     observation_dim = env.observation_spec["observation"].shape[-1]
     action_spec = env.action_spec_unbatched
@@ -200,11 +201,11 @@ def make_sac_trainer(cfg) -> Trainer:
 
     # ---- collector: uniformly random actions for the first init_random_frames, then the sampled policy;
     # the learned reward labels each batch with the model's current weights. Envs, batches, the buffer and the
-    # learned reward stay on the CPU; the policy's inputs and actions, and each sampled minibatch, cross to the device
-    collector = Collector(
-        env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=cfg.collector.total_frames,
-        init_random_frames=cfg.collector.init_random_frames, env_device="cpu", policy_device=device, storing_device="cpu",
-        postproc=None if reward is None else CollectedBatches(reward),
+    # learned reward stay on the CPU; the policy's inputs and actions, and each sampled minibatch, cross to the device.
+    # Ray: workers step CPU copies of the actor (pipeline/rl/collection.py); the reward still labels batches here
+    collector = make_collector(
+        cfg, env, actor, functools.partial(make_sac_env, cfg), postproc=None if reward is None else CollectedBatches(reward),
+        device=device, init_random_frames=cfg.collector.init_random_frames,
     )
 
     # ---- buffer: memory-mapped, uniform sampling; saved with the checkpoint (TorchRL's dumps)
@@ -259,6 +260,7 @@ def make_sac_trainer(cfg) -> Trainer:
     if cfg.eval.every_frames:
         eval_env = make_sac_env(cfg, cfg.eval.num_episodes, cfg.seed + EVAL_SEED_OFFSET, evaluation=True)
         Evaluation(eval_env, actor, every_frames=cfg.eval.every_frames, max_episode_steps=cfg.env.max_episode_steps).register(trainer)
+    register_weight_pushes(trainer, actor)
     resume(trainer)
     return trainer
 
