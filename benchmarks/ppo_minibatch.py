@@ -1,11 +1,11 @@
-"""Where a PPO minibatch update's time goes: TorchRL's ClipPPOLoss against the same math in plain PyTorch.
+"""Where a PPO minibatch update's time goes: rewardpipe's loss (LeanClipPPOLoss) against the same math in plain PyTorch.
 
 One batch is collected and its advantages estimated as ``rewardpipe train`` does
 (configs/train_ppo.yaml, 2048 frames); then the same 64-frame minibatches, drawn once, go
 through each row, timed per minibatch over ``--steps`` steps, rows interleaved over
 ``--repeats`` rounds, each keeping its best:
 
-- ClipPPOLoss forward + backward (rewardpipe's loss module, its actor and critic);
+- LeanClipPPOLoss forward + backward (rewardpipe's loss module, its actor and critic);
 - the same clipped surrogate + clipped value loss written in plain PyTorch (CleanRL's lines)
   on the same actor and critic networks, forward + backward;
 - gradient clipping + the fused Adam step (on one minibatch's gradients), and sampling the
@@ -94,7 +94,7 @@ def main() -> None:
             optimizer.step()
 
         rows = {
-            "ClipPPOLoss forward + backward": clip_loss_backward,
+            "LeanClipPPOLoss forward + backward": clip_loss_backward,
             "the same loss in plain PyTorch, same networks": plain_backward,
             "gradient clip + fused Adam step": optimiser_step,
             "replay buffer sample (64 of 2048)": lambda _: buffer.sample(),

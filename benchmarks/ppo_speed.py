@@ -64,7 +64,7 @@ def timing(collected: list[float], updated: list[float], warmup: int, batches: i
 
 
 def rewardpipe_ppo(cfg, warmup: int, batches: int, clock=time.perf_counter) -> Timing:
-    """rewardpipe's PPO: TorchRL Collector, ClipPPOLoss, GAE and hooks on TorchRL's Trainer."""
+    """rewardpipe's PPO: TorchRL Collector, LeanClipPPOLoss, GAE and hooks on TorchRL's Trainer."""
     trainer = make_ppo_trainer(cfg)
     collected, updated = [], []  # the last batch_process op (after GAE and the buffer), and after the updates
     trainer.register_op("batch_process", lambda batch: collected.append(clock()))
@@ -226,7 +226,7 @@ def main() -> None:
           f"warm-up, best of {args.repeats}, {args.threads} torch thread(s), {args.clock} clock")
     print(f"{'PPO training (collection + GAE + 10 x 32 updates)':52s} {'frames/s':>9s} {'vs plain':>9s} "
           f"{'collect+GAE s':>14s} {'updates s':>10s}  (per batch)")
-    for label, row in (("rewardpipe (TorchRL Collector, ClipPPOLoss, Trainer)", rewardpipe),
+    for label, row in (("rewardpipe (TorchRL Collector, LeanClipPPOLoss, Trainer)", rewardpipe),
                        ("plain single-file PyTorch loop (CleanRL-style)", plain)):
         print(f"{label:52s} {row.fps:9.0f} {row.fps / plain.fps:8.2f}x {row.collect_s:14.3f} {row.update_s:10.3f}")
     summary = {
