@@ -38,8 +38,8 @@ from common import CLOCKS
 
 from pipeline.cli import check_command_line
 from pipeline.rewards import RewardEnsemble
-from pipeline.rl.rewards import CollectedBatches
-from pipeline.rl.sac import make_sac_actor, make_sac_env, make_sac_reward, make_sac_trainer, train_sac
+from pipeline.rl.rewards import make_reward_postproc
+from pipeline.rl.sac import make_sac_actor, make_sac_env, make_sac_trainer, train_sac
 
 
 def sac_config(task: str, num_envs: int, run_dir: str, *overrides: str):
@@ -63,12 +63,14 @@ def collectors_side_by_side(cfg, pref_cfg, frames: int, clock=time.perf_counter)
     for placement in PLACEMENTS:
         torch.manual_seed(0)
         env = make_sac_env(cfg, cfg.env.num_envs, cfg.seed)
-        reward = None if placement == "env reward" else make_sac_reward(pref_cfg, env)
+        relabel = None
+        if placement != "env reward":
+            relabel = make_reward_postproc(pref_cfg.reward, env, task=pref_cfg.env.task, seed=pref_cfg.seed)
         if placement == "on the env":
-            env.append_transform(reward)
+            env.append_transform(relabel.transform)
         actor = make_sac_actor(39, env.action_spec_unbatched, cfg.model.hidden_sizes, cfg.model.activation)
         collector = Collector(env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=-1,
-                              postproc=CollectedBatches(reward) if placement == "postproc" else None)
+                              postproc=relabel if placement == "postproc" else None)
         batches = iter(collector)
         next(batches)  # warm-up: first reset, lazy allocations
         runs[placement] = (collector, batches)

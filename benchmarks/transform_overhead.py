@@ -4,7 +4,7 @@
 
 One batched env and TorchRL's Collector with a 64-64 tanh MLP policy, ``--frames-per-batch``
 frames per batch (PPO's 2048). Each planner's SubgoalReward runs in two places: as the
-Collector's ``postproc``, relabelling each collected batch at once (``CollectedBatches``,
+Collector's ``postproc``, relabelling each collected batch at once (``BatchRelabel``,
 what ``rewardpipe train`` runs), and on top of the batched env, once per step.
 The progress potential (``distance="progress"``, experiment/progress_potential.yaml) is one
 more row. Configurations are interleaved over ``--repeats`` rounds and each keeps its best.
@@ -22,8 +22,7 @@ from common import CLOCKS, collector_frames_per_second
 from pipeline.data import collect_episodes
 from pipeline.envs import OBS_DIM, make_batched_env
 from pipeline.planners import MeanPath, Retrieval, SequenceModel, episode_states
-from pipeline.rl import CollectedBatches
-from transforms import SubgoalReward
+from transforms import BatchRelabel, SubgoalReward
 
 PLACEMENTS = ("per batch", "per step")  # the Collector's postproc (what PPO runs), or on the env
 
@@ -36,8 +35,8 @@ def seconds_per_frame(task: str, num_envs: int, frames: int, frames_per_batch: i
     if placement == "per step":
         env = env.append_transform(transform)
     elif placement == "per batch":
-        transform.check_observation_spec(env.observation_spec)
-        postproc = Clocked(CollectedBatches(transform, context=transform.planner.history_length), clock)
+        transform.check_env(env)
+        postproc = Clocked(BatchRelabel(transform), clock)
     seconds = 1.0 / collector_frames_per_second(env, frames, frames_per_batch, clock, postproc)
     return seconds, (postproc.seconds / postproc.frames if postproc is not None else 0.0)
 

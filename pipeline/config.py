@@ -384,7 +384,8 @@ class TrainPPOConfig:
 
         from pipeline.rl.hooks import VIDEO_FORMATS
         from pipeline.rl.models import ACTIVATIONS, DISTRIBUTIONS
-        from pipeline.rl.ppo import check_run_dir, memory_bytes
+        from pipeline.rl.ppo import memory_bytes
+        from pipeline.runs import check_run_dir
         from pipeline.rl.rewards import check_reward_kind
 
         env, collector, optim = self.env, self.collector, self.optim
@@ -599,12 +600,12 @@ class TrainSACConfig:
 
     def __post_init__(self):
         from pipeline.envs import ACTION_DIM
-        from pipeline.meta.queries import QUERY_METHODS
+        from pipeline.preferences.query_selection import QUERY_METHODS
         from pipeline.rl.feedback import UPDATE_RULES
         from pipeline.rl.hooks import VIDEO_FORMATS
         from pipeline.rl.models import ACTIVATIONS
-        from pipeline.rl.ppo import check_run_dir
         from pipeline.rl.sac import memory_bytes
+        from pipeline.runs import check_run_dir
 
         env, collector, fb, pref = self.env, self.collector, self.feedback, self.reward.preference
         if self.algorithm != "sac":
@@ -808,7 +809,7 @@ class TrainRewardConfig:
     def __post_init__(self):
         from pipeline.data.preference_sets import SPLITS, DatasetError, read_recipe
         from pipeline.preferences import make_teacher
-        from pipeline.rewards.train import STATE, load_training_state
+        from pipeline.runs import TRAINING_STATE, load_training_state
 
         check_task(self.task)
         check_device(self.device)
@@ -831,8 +832,8 @@ class TrainRewardConfig:
                 f"({recipe.max_episode_steps} steps)"
             )
         _check_task_data(self.dataset_root, recipe, self.split, [self.task])
-        if (Path(self.out) / STATE).exists():
-            load_training_state(Path(self.out) / STATE)  # a damaged state is reported now, not once Hydra has started
+        if (Path(self.out) / TRAINING_STATE).exists():
+            load_training_state(Path(self.out) / TRAINING_STATE)  # a damaged state is reported now, not once Hydra has started
 
 
 @dataclass
@@ -871,8 +872,7 @@ class PretrainConfig:
     def __post_init__(self):
         from pipeline.data.preference_sets import DatasetError, read_recipe
         from pipeline.meta import META_ALGORITHMS, MetaLearner
-        from pipeline.meta.pretrain import CHECKPOINTS
-        from pipeline.rl.hooks import refuse_unsafe_checkpoint
+        from pipeline.runs import CHECKPOINTS, refuse_unsafe_checkpoint
         from pipeline.preferences import make_teacher
         from pipeline.rewards.model import RewardModel
 
@@ -942,8 +942,8 @@ class AdaptConfig:
 
     def __post_init__(self):
         from pipeline.data.preference_sets import DatasetError, read_recipe
-        from pipeline.meta.queries import QUERY_METHODS
         from pipeline.preferences import make_teacher
+        from pipeline.preferences.query_selection import QUERY_METHODS
         from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
 
         check_task(self.task)

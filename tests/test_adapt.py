@@ -11,8 +11,8 @@ from pipeline.cli import main
 from pipeline.config import AdaptConfig
 from pipeline.data.preference_sets import PreferenceSetRecipe, build_preference_set
 from pipeline.meta.adaptation import adapt_reward_model
-from pipeline.meta.queries import query_scores, select_queries
 from pipeline.preferences import QueryTable
+from pipeline.preferences.query_selection import query_scores, select_queries
 from pipeline.rewards import RewardEnsemble
 
 STEPS, K = 20, 5

@@ -19,8 +19,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from pipeline.cli import check_command_line, main
-from pipeline.envs import make_batched_env
-from pipeline.rl import ReturnScaling, make_ppo_env, make_ppo_trainer, train_ppo
+from pipeline.rl import make_ppo_env, make_ppo_trainer, train_ppo
 from pipeline.rl.hooks import CSVLoggerWithGif
 from pipeline.rl.models import GaussianActor, RunningNorm, make_actor, make_critic
 from pipeline.rl.ppo_loss import LeanClipPPOLoss, make_ppo_loss
@@ -140,21 +139,6 @@ def test_running_norm_in_steps_is_one_update_per_step():
     torch.testing.assert_close(at_once.update_in_steps(x), torch.stack(scales), rtol=1e-12, atol=0)
     for name in ("count", "mean", "var"):
         torch.testing.assert_close(getattr(at_once, name), getattr(stepped, name), rtol=1e-12, atol=0)
-
-
-def test_return_scaling_matches_gymnasium_normalize_reward():
-    gamma = 0.9
-    env = make_batched_env("reach-v3", num_envs=1, seed=0).append_transform(ReturnScaling(gamma=gamma))
-    torch.manual_seed(0)
-    rollout = env.rollout(20, RandomPolicy(env.action_spec))
-    # The env's own rewards, from the return RewardSum records before the scaling.
-    raw = torch.diff(rollout["next", "episode_reward"].flatten().double(), prepend=torch.zeros(1, dtype=torch.float64))
-    stats, accumulated, expected = gym.wrappers.utils.RunningMeanStd(shape=()), 0.0, []
-    for reward in raw.tolist():
-        accumulated = accumulated * gamma + reward
-        stats.update(np.array([accumulated]))
-        expected.append(reward / np.sqrt(stats.var + 1e-8))
-    np.testing.assert_allclose(rollout["next", "reward"].flatten().numpy(), expected, rtol=1e-4)
 
 
 # ---------------------------------------------------------------- short runs

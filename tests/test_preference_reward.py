@@ -10,7 +10,7 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 
 from pipeline.envs import make_batched_env, make_env
 from pipeline.rewards import RewardEnsemble
-from transforms import PreferenceReward
+from transforms import BatchRelabel, PreferenceReward
 
 
 class HandSet(nn.Module):
@@ -111,11 +111,9 @@ def test_bad_arguments(kwargs, message):
 
 
 def test_as_the_collectors_postproc_every_batch_gets_the_per_step_rewards():
-    """SAC labels collected batches (CollectedBatches); the Collector reuses its batch, so stale keys must not leak."""
+    """SAC labels collected batches (BatchRelabel); the Collector reuses its batch, so stale keys must not leak."""
     from torchrl.collectors import Collector
     from torchrl.envs.utils import RandomPolicy
-
-    from pipeline.rl import CollectedBatches
 
     def batches(postproc: bool) -> list[TensorDict]:
         env = make_batched_env("reach-v3", num_envs=2, seed=0, max_episode_steps=7)
@@ -124,7 +122,7 @@ def test_as_the_collectors_postproc_every_batch_gets_the_per_step_rewards():
             env.append_transform(transform)
         torch.manual_seed(0)
         collector = Collector(env, RandomPolicy(env.action_spec), frames_per_batch=10, total_frames=30,
-                              postproc=CollectedBatches(transform) if postproc else None)
+                              postproc=BatchRelabel(transform) if postproc else None)
         return [batch.select("observation", "action", ("next", "reward"), ("next", "env_reward")).clone() for batch in collector]
 
     per_step, per_batch = torch.cat(batches(False), -1), torch.cat(batches(True), -1)

@@ -17,7 +17,7 @@ from pipeline.cli import ConfigError, check_command_line
 from pipeline.envs import make_batched_env
 from pipeline.rl import make_ppo_trainer, make_sac_trainer
 from pipeline.rl.collection import collector_env, joined
-from pipeline.rl.ppo import write_run_config
+from pipeline.runs import write_run_config
 from tests.test_ppo import SMALL as PPO_SMALL
 from tests.test_sac import SMALL as SAC_SMALL
 

@@ -8,8 +8,8 @@ from torchrl.envs.utils import RandomPolicy
 from pipeline.cli import main
 from pipeline.envs import OBS_DIM, make_batched_env
 from pipeline.planners import SequenceModel
-from pipeline.rl import CollectedBatches, EpisodeStats, ReturnScaling, make_ppo_env, make_ppo_reward
-from transforms import SubgoalReward
+from pipeline.rl import EpisodeStats, make_ppo_env, make_ppo_reward
+from transforms import BatchRelabel, ReturnScaling, SubgoalReward
 from tests.test_ppo import SMALL, read_csv, small_config
 
 
@@ -31,7 +31,8 @@ def test_training_env_adds_the_subgoal_term_on_top_of_the_batch(planner, demos_r
     reward, scaling = make_ppo_reward(cfg, env)
     batches, _ = reward  # the subgoal reward, then its copy for train/shaped_return
     subgoal = batches.transform
-    assert isinstance(subgoal, SubgoalReward) and scaling is None and batches.context == 1
+    assert isinstance(batches, BatchRelabel) and isinstance(subgoal, SubgoalReward) and scaling is None
+    assert subgoal.context_steps == 1
     assert type(subgoal.planner).__name__ == {"retrieval": "Retrieval", "mean_path": "MeanPath"}[planner]
     assert subgoal.planner.num_demos == 2 and subgoal.dims.tolist() == [0, 1, 2, 4, 5, 6]
     td = reward(env.rollout(5))
@@ -59,7 +60,7 @@ def test_batches_relabelled_in_turn_get_the_rewards_of_the_per_step_transforms(m
     stepped = per_step.rollout(20, RandomPolicy(per_step.action_spec), break_when_any_done=False)
 
     subgoal, scaling = reward_transforms()
-    batch_reward = Compose(CollectedBatches(subgoal, context=3), scaling, ClipTransform(in_keys=[("next", "reward")], low=-1, high=1))
+    batch_reward = Compose(BatchRelabel(subgoal), scaling, ClipTransform(in_keys=[("next", "reward")], low=-1, high=1))
     plain = make_batched_env("reach-v3", num_envs=2, seed=0, max_episode_steps=7)
     torch.manual_seed(1)
     collected = plain.rollout(20, RandomPolicy(plain.action_spec), break_when_any_done=False)

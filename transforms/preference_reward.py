@@ -4,13 +4,14 @@ from __future__ import annotations
 import torch
 from tensordict import NestedKey, TensorDictBase
 from torch import nn
-from torchrl.data import Composite
-from torchrl.envs import EnvBase, Transform
+from torchrl.envs import EnvBase
+
+from transforms.reward_relabel import RewardRelabel
 
 __all__ = ["PreferenceReward"]
 
 
-class PreferenceReward(Transform):
+class PreferenceReward(RewardRelabel):
     """Replaces the env's reward by ``scale * mean_m r̂_m(s_t, a_t) + loc``.
 
     ``r̂`` is a reward model's ensemble mean (a
@@ -61,11 +62,10 @@ class PreferenceReward(Transform):
         for name, value in (("scale", scale), ("loc", loc)):
             if not torch.isfinite(torch.tensor(float(value))):
                 raise ValueError(f"{name} must be a finite number, got {value}")
-        super().__init__(in_keys=[observation_key, action_key, reward_key], out_keys=[reward_key, env_reward_key])
+        super().__init__([observation_key, action_key], [], reward_key=reward_key, env_reward_key=env_reward_key)
         self.reward_model = reward_model
         self.scale, self.loc = float(scale), float(loc)
         self.observation_key, self.action_key = observation_key, action_key
-        self.reward_key, self.env_reward_key = reward_key, env_reward_key
 
     @torch.no_grad()
     def learned_reward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -79,15 +79,10 @@ class PreferenceReward(Transform):
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         # r̂(s_t, a_t): the state and action are in the step's input, the reward in its output.
-        env_reward = next_tensordict.get(self.reward_key)
+        env_reward = self.keep_env_reward(next_tensordict)
         reward = self.learned_reward(tensordict.get(self.observation_key), tensordict.get(self.action_key))
-        next_tensordict.set(self.env_reward_key, env_reward)
         next_tensordict.set(self.reward_key, reward.to(env_reward.dtype))
         return next_tensordict
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        tensordict_reset.set(self.env_reward_key, self.parent.full_reward_spec[self.reward_key].zero())
-        return tensordict_reset
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Relabel transitions (any batch shape, e.g. replay-buffer samples) with the current model.
@@ -95,37 +90,23 @@ class PreferenceReward(Transform):
         Writes ``("next", reward_key)`` and keeps the env's reward in ``("next", env_reward_key)``
         (taken from there if present, so relabelling twice changes nothing but the model's part).
         """
-        env_reward = tensordict.get(("next", self.env_reward_key), None)
-        if env_reward is None:
-            env_reward = tensordict.get(("next", self.reward_key))
+        env_reward = self.keep_env_reward(tensordict.get("next"), trajectory=True)
         reward = self.learned_reward(tensordict.get(self.observation_key), tensordict.get(self.action_key))
-        tensordict.set(("next", self.env_reward_key), env_reward)
         tensordict.set(("next", self.reward_key), reward.to(env_reward.dtype))
         return tensordict
 
-    def check_dims(self, observation_spec: Composite, action_spec) -> None:
-        """One-line ``ValueError`` if the model's input sizes differ from the env's (models without ``architecture`` pass)."""
+    def check_env(self, env: EnvBase) -> None:
+        """One-line ``ValueError`` if the model's input sizes differ from ``env``'s (models without ``architecture`` pass)."""
         architecture = getattr(self.reward_model, "architecture", None)
         if architecture is None:
             return
-        obs_dim = observation_spec[self.observation_key].shape[-1]
-        action_dim = action_spec.shape[-1]
+        obs_dim = env.observation_spec[self.observation_key].shape[-1]
+        action_dim = env.full_action_spec[self.action_key].shape[-1]
         if (obs_dim, action_dim) != (architecture.obs_dim, architecture.action_dim):
             raise ValueError(
                 f"reward model takes observation {architecture.obs_dim} + action {architecture.action_dim}, "
                 f"the env has observation {obs_dim} + action {action_dim}"
             )
-
-    def set_container(self, container: Transform | EnvBase) -> None:
-        # Checked when attached, so a mismatch fails when the env is built, not mid-rollout.
-        super().set_container(container)
-        parent = self.parent
-        if parent is not None:
-            self.check_dims(parent.observation_spec, parent.full_action_spec[self.action_key])
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        observation_spec[self.env_reward_key] = self.parent.full_reward_spec[self.reward_key].clone()
-        return observation_spec
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(reward_model={type(self.reward_model).__name__}, scale={self.scale}, loc={self.loc})"

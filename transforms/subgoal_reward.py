@@ -7,9 +7,10 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
-from torchrl.envs import EnvBase, Transform
+from torchrl.envs import EnvBase
 
 from pipeline.planners.base import Planner
+from transforms.reward_relabel import RewardRelabel
 
 __all__ = ["SubgoalReward"]
 
@@ -17,10 +18,6 @@ DISTANCES = ("cosine", "mse", "progress")
 MODES = ("add", "replace", "potential")
 WEIGHTINGS = ("uniform", "discounted")
 MSE_SIGNS = ("negative", "report")
-# Ng et al. (1999): the potential of a terminal state is 0, so shaping cannot reward ending.
-_TERMINATED_KEY = "terminated"
-# Offline, an episode starts after each step whose ("next", "done") is set.
-_DONE_KEY = "done"
 
 
 def _choice(name: str, value: str, allowed: Sequence[str]) -> str:
@@ -41,7 +38,7 @@ def _dims_index(dims: Sequence[int] | slice | None, state_dim: int) -> torch.Ten
     return torch.tensor(index)
 
 
-class SubgoalReward(Transform):
+class SubgoalReward(RewardRelabel):
     """Rewards the agent for reaching the states an expert path planner predicts next.
 
     At step ``t`` the planner reads the last ``H`` observations (ending in ``s_t``, kept under
@@ -180,16 +177,16 @@ class SubgoalReward(Transform):
             raise ValueError(f"distance 'progress' needs a planner with {'() and '.join(needs)}() and history_length 1 "
                              f"(e.g. Retrieval), "
                              f"got {type(planner).__name__} with history_length {planner.history_length}")
-        in_keys = [observation_key, reward_key] + ([step_key] if planner.uses_step else [])
-        super().__init__(in_keys=in_keys, out_keys=[reward_key, env_reward_key, similarity_key, history_key])
+        in_keys = [observation_key] + ([step_key] if planner.uses_step else [])
+        super().__init__(in_keys, [similarity_key, history_key], reward_key=reward_key, env_reward_key=env_reward_key)
         self.planner = planner
         self.num_subgoals = num_subgoals
         self.subgoal_discount = subgoal_discount
         self.coef = float(coef)
         self.gamma = gamma
         self.normalize = normalize
-        self.observation_key, self.reward_key, self.step_key = observation_key, reward_key, step_key
-        self.history_key, self.similarity_key, self.env_reward_key = history_key, similarity_key, env_reward_key
+        self.observation_key, self.step_key = observation_key, step_key
+        self.history_key, self.similarity_key = history_key, similarity_key
         decay = subgoal_discount if weights == "discounted" else 1.0
         subgoal_weights = decay ** torch.arange(num_subgoals, dtype=torch.float32)
         self.register_buffer("subgoal_weights", subgoal_weights / subgoal_weights.sum())
@@ -254,9 +251,9 @@ class SubgoalReward(Transform):
         step = tensordict.get(self.step_key) if self.planner.uses_step else None
         similarity = self.potential(observation, history, step)
         previous = tensordict.get(self.similarity_key) if self.mode == "potential" else None
-        env_reward = next_tensordict.get(self.reward_key)
-        reward = self._shaped_reward(env_reward, similarity, previous, next_tensordict.get(_TERMINATED_KEY, None))
-        next_tensordict.set(self.env_reward_key, env_reward)
+        env_reward = self.keep_env_reward(next_tensordict)
+        # Ng et al. (1999): the potential of a terminal state is 0, so shaping cannot reward ending.
+        reward = self._shaped_reward(env_reward, similarity, previous, next_tensordict.get(self.terminated_key, None))
         next_tensordict.set(self.similarity_key, similarity)
         next_tensordict.set(self.reward_key, reward)
         next_tensordict.set(self.history_key, torch.cat([history[..., 1:, :], observation.unsqueeze(-2)], dim=-2))
@@ -264,11 +261,11 @@ class SubgoalReward(Transform):
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         # Fills every entry; TorchRL's reset merge then keeps the old values wherever "_reset" is False.
+        tensordict_reset = super()._reset(tensordict, tensordict_reset)
         observation = tensordict_reset.get(self.observation_key)
         history_shape = (*observation.shape[:-1], self.planner.history_length, observation.shape[-1])
         tensordict_reset.set(self.history_key, observation.unsqueeze(-2).expand(history_shape).clone())
         tensordict_reset.set(self.similarity_key, observation.new_zeros((*observation.shape[:-1], 1)))
-        tensordict_reset.set(self.env_reward_key, self.parent.full_reward_spec[self.reward_key].zero())
         return tensordict_reset
 
     # ---- offline: relabel trajectories ----
@@ -278,7 +275,7 @@ class SubgoalReward(Transform):
 
         Rebuilds each step's history from ``observation`` along the time dimension, padding
         with the episode's first observation; an episode starts at ``t = 0`` and after every
-        ``("next", "done")``. So it also relabels the flat samples of a
+        ``("next", done_key)``. So it also relabels the flat samples of a
         ``TensorDictReplayBuffer`` with a ``SliceSampler``, which marks each slice's end as
         done. A slice that starts mid-episode is padded with its own first observation, so its
         first ``H - 1`` histories (and, for ``potential``, its first ``Φ_t``, taken as 0) differ
@@ -291,7 +288,8 @@ class SubgoalReward(Transform):
             raise ValueError("forward relabels trajectories: the TensorDict needs a time dimension (its last)")
         observation = tensordict.get(self.observation_key)
         length, state_dim = tensordict.shape[-1], observation.shape[-1]
-        done = tensordict.get(("next", _DONE_KEY), None)
+        next_tensordict = tensordict.get("next")
+        done = next_tensordict.get(self.done_key, None)
         starts = torch.zeros(tensordict.shape, dtype=torch.bool, device=observation.device)
         starts[..., 0] = True
         if done is not None:
@@ -305,16 +303,13 @@ class SubgoalReward(Transform):
         history = observation.gather(-2, index).unflatten(-2, window.shape[-2:])
         step = tensordict.get(self.step_key) if self.planner.uses_step else None
 
-        similarity = self.potential(tensordict.get(("next", self.observation_key)), history, step)
+        similarity = self.potential(next_tensordict.get(self.observation_key), history, step)
         previous = torch.cat([torch.zeros_like(similarity[..., :1, :]), similarity[..., :-1, :]], dim=-2)
         previous = previous.masked_fill(starts[..., None], 0.0)
-        env_reward = tensordict.get(("next", self.env_reward_key), None)
-        if env_reward is None:
-            env_reward = tensordict.get(("next", self.reward_key))
-        terminated = tensordict.get(("next", _TERMINATED_KEY), None)
-        tensordict.set(("next", self.env_reward_key), env_reward)
-        tensordict.set(("next", self.similarity_key), similarity)
-        tensordict.set(("next", self.reward_key), self._shaped_reward(env_reward, similarity, previous, terminated))
+        env_reward = self.keep_env_reward(next_tensordict, trajectory=True)
+        terminated = next_tensordict.get(self.terminated_key, None)
+        next_tensordict.set(self.similarity_key, similarity)
+        next_tensordict.set(self.reward_key, self._shaped_reward(env_reward, similarity, previous, terminated))
         return tensordict
 
     # ---- specs ----
@@ -338,12 +333,14 @@ class SubgoalReward(Transform):
                 "add StepCounter() first"
             )
 
-    def set_container(self, container: Transform | EnvBase) -> None:
-        # Checked here as well as in the spec so a mismatch fails when the env is built, not at the first reset.
-        super().set_container(container)
-        parent = self.parent
-        if parent is not None:
-            self.check_observation_spec(parent.observation_spec)
+    def check_env(self, env: EnvBase) -> None:
+        """Checks ``env``'s observation spec (:meth:`check_observation_spec`)."""
+        self.check_observation_spec(env.observation_spec)
+
+    @property
+    def context_steps(self) -> int:
+        """``H``: a step's history reads the ``H - 1`` steps before it, and ``potential``'s previous ``Φ`` one more."""
+        return self.planner.history_length
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         self.check_observation_spec(observation_spec)
@@ -352,8 +349,7 @@ class SubgoalReward(Transform):
         history_shape = (*batch, self.planner.history_length, self.planner.state_dim)
         observation_spec[self.history_key] = Unbounded(history_shape, **like)
         observation_spec[self.similarity_key] = Unbounded((*batch, 1), **like)
-        observation_spec[self.env_reward_key] = self.parent.full_reward_spec[self.reward_key].clone()
-        return observation_spec
+        return super().transform_observation_spec(observation_spec)
 
     def __repr__(self) -> str:
         return (

@@ -4,7 +4,7 @@ The job reads top to bottom: the ensemble (a ``reward_ensemble.safetensors`` of 
 pretrain`` or ``train-reward``, or ``init: scratch``), the task's ``valid`` episodes split
 into adaptation and held-out episodes, a pool of ``num_candidates`` teacher-labelled pairs of
 the adaptation episodes, the ``num_queries`` of them chosen by
-:func:`~pipeline.meta.queries.select_queries`, the optional prior-policy pairs, then
+:func:`~pipeline.preferences.query_selection.select_queries`, the optional prior-policy pairs, then
 :func:`~pipeline.meta.adapt` (``steps`` full-batch SGD steps at ``lr``, the report's plain SGD
 for a fixed number of epochs) and the held-out scores before and after. Files in ``out``::
 
@@ -52,13 +52,12 @@ from pipeline.data.preference_sets import load_task_episodes
 from pipeline.io import write_json_atomic
 from pipeline.labelling.answers import apply_answers, read_answers
 from pipeline.meta.algorithms import adapt
-from pipeline.meta.queries import select_queries
-from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, make_teacher
+from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, label_pairs, make_teacher, split_episodes
+from pipeline.preferences.query_selection import select_queries
 from pipeline.rewards.bradley_terry import evaluate_reward_model
 from pipeline.devices import resolve_device
 from pipeline.rewards.model import RewardEnsemble
-# The from-scratch job's seeding, split and labelling helpers, not copies.
-from pipeline.rewards.train import label_pairs, seeded_generator, split_episodes
+from pipeline.runs import seeded_generator
 
 __all__ = ["AdaptRun", "adapt_reward_model", "initial_ensemble"]
 

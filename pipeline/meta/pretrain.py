@@ -57,18 +57,16 @@ from pipeline.config import PretrainConfig
 from pipeline.data.preference_sets import load_task_episodes, read_recipe
 from pipeline.io import save_safetensors, write_bytes_atomic
 from pipeline.meta.algorithms import MetaLearner, adapt, meta_batch
-from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, make_teacher
+from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, label_pairs, make_teacher, split_episodes
 from pipeline.rewards.bradley_terry import evaluate_reward_model
 from pipeline.devices import resolve_device
 from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
-# The from-scratch job's helpers: the same seeding, settings check and labelling, not copies.
-from pipeline.rewards.train import label_pairs, open_run, seeded_generator, split_episodes
-from pipeline.rl.hooks import resume  # PPO's: restores the newest checkpoint, drops CSVLogger rows logged after it
+from pipeline.runs import CHECKPOINTS, open_run, resume, seeded_generator
 
 __all__ = ["PretrainRun", "INNER_LRS_SCHEMA", "MetaBatchCollector", "make_pretrain_trainer", "pretrain_reward_model"]
 
 INNER_LRS_SCHEMA = "rewardpipe.inner_lrs.v1"
-CHECKPOINTS, MODEL, INNER_LRS = "checkpoints", "reward_ensemble.safetensors", "inner_lrs.safetensors"
+MODEL, INNER_LRS = "reward_ensemble.safetensors", "inner_lrs.safetensors"
 LOG, VALID_LOG = "log.csv", "valid.csv"
 TRAIN_QUERIES, ADAPT_QUERIES, HELDOUT_QUERIES = (
     "queries_train.safetensors", "queries_valid_adapt.safetensors", "queries_valid_heldout.safetensors")

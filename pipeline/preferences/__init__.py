@@ -1,4 +1,7 @@
-"""Preference data: segments and pairs of episodes, simulated teachers, stored query tables."""
+"""Preference data: segments and pairs of episodes, simulated teachers, stored query tables.
+
+Choosing which pairs to ask about needs a reward model: :mod:`pipeline.preferences.query_selection`.
+"""
 from pipeline.preferences.queries import LABEL_VALUES, QUERY_SCHEMA, QueryTable, check_labels
 from pipeline.preferences.segments import (
     DEFAULT_SEGMENT_LENGTH,
@@ -10,6 +13,7 @@ from pipeline.preferences.segments import (
     segment_starts,
 )
 from pipeline.preferences.teachers import TEACHER_PRESETS, Teacher, make_teacher, segment_return_scale
+from pipeline.preferences.pairs import label_pairs, split_episodes
 
 __all__ = [
     "DEFAULT_SEGMENT_LENGTH",
@@ -27,4 +31,6 @@ __all__ = [
     "LABEL_VALUES",
     "QueryTable",
     "check_labels",
+    "split_episodes",
+    "label_pairs",
 ]

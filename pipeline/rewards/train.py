@@ -28,44 +28,26 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
-import json
-import pickle
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
 from pipeline.config import TrainRewardConfig
 from pipeline.data.preference_sets import load_task_episodes
-from pipeline.io import write_bytes_atomic, write_json_atomic
-from pipeline.preferences import (
-    HS22_DISCOUNT,
-    QueryTable,
-    Teacher,
-    gather_segments,
-    make_teacher,
-    sample_pairs,
-    segment_return_scale,
-)
+from pipeline.io import write_bytes_atomic
+from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, label_pairs, make_teacher, split_episodes
 from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model, fit_epoch
 from pipeline.devices import resolve_device
 from pipeline.rewards.model import RewardEnsemble
+from pipeline.runs import TRAINING_STATE, load_training_state, open_run, save_training_state, seeded_generator
 
-__all__ = [
-    "RewardRun",
-    "seeded_generator",
-    "split_episodes",
-    "label_pairs",
-    "open_run",
-    "load_training_state",
-    "train_reward_from_scratch",
-]
+__all__ = ["RewardRun", "train_reward_from_scratch"]
 
-SETTINGS, STATE, MODEL, LOG = "settings.json", "training_state.pt", "reward_ensemble.safetensors", "log.csv"
+MODEL, LOG = "reward_ensemble.safetensors", "log.csv"
 TRAIN_QUERIES, HELDOUT_QUERIES = "queries_train.safetensors", "queries_heldout.safetensors"
 _METRICS = ("loss_preference", "preference_nll", "accuracy")
 _LOG_COLUMNS = ("epoch", *(f"{split}/{name}" for split in ("train", "val") for name in _METRICS), "time/epoch_s")
@@ -83,82 +65,13 @@ class RewardRun:
     history: list[dict[str, float]]
 
 
-def seeded_generator(seed: int, stream: int) -> torch.Generator:
-    """An independent generator per use of ``seed`` (data draws vs minibatch shuffles)."""
-    return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, stream]).generate_state(1)[0]))
-
-
-def split_episodes(num_episodes: int, heldout_fraction: float, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sorted training and held-out episode indices, ``round(fraction * E)`` (at least 1) held out.
-
-    Examples:
-        >>> train, heldout = split_episodes(10, 0.2, torch.Generator().manual_seed(0))
-        >>> len(train), len(heldout), sorted(train.tolist() + heldout.tolist()) == list(range(10))
-        (8, 2, True)
-    """
-    num_heldout = max(1, round(heldout_fraction * num_episodes))
-    if num_heldout >= num_episodes:
-        raise ValueError(f"heldout_episode_fraction={heldout_fraction} leaves no training episode out of {num_episodes}")
-    order = torch.randperm(num_episodes, generator=generator)
-    return order[num_heldout:].sort().values, order[:num_heldout].sort().values
-
-
-def label_pairs(
-    episodes: TensorDictBase,
-    episode_index: torch.Tensor,
-    num_pairs: int,
-    segment_length: int,
-    teacher: Teacher,
-    task: str,
-    generator: torch.Generator,
-) -> QueryTable:
-    """Draw pairs among ``episodes[episode_index]``, label them with ``teacher``, drop skipped ones.
-
-    The table names episodes by their index in ``episodes`` (the whole task), so it can be
-    gathered from the same loaded task later. B-Pref's threshold scale is the mean segment
-    return of the episodes the pairs are drawn from.
-    """
-    shape_only = TensorDict({}, batch_size=[len(episode_index), episodes.batch_size[1]])
-    pairs = sample_pairs(shape_only, num_pairs, segment_length, generator)
-    pairs["episode_index"] = episode_index[pairs["episode_index"]]
-    rewards = gather_segments(episodes, pairs, segment_length, keys=[("next", "reward")])["next", "reward"].squeeze(-1)
-    scale = segment_return_scale(episodes.select(("next", "reward"))[episode_index], segment_length, teacher.discount)
-    labels, keep = teacher.label(rewards, generator, return_scale=scale)
-    if not keep.any():
-        raise ValueError(f"teacher {teacher.name!r} skipped all {num_pairs} pairs; ask for more pairs or another teacher")
-    return QueryTable.from_pairs(task, pairs[keep], segment_length, labels[keep], teacher=teacher.name)
-
-
 def _settings(cfg: TrainRewardConfig) -> dict:
     return {name: value for name, value in dataclasses.asdict(cfg).items() if name not in _RESUMABLE}
 
 
-def open_run(out: Path, settings: dict) -> None:
-    """Write the run's settings, or check that a run being resumed has the same ones."""
-    path = out / SETTINGS
-    if path.exists():
-        on_disk = json.loads(path.read_text())
-        differing = [f"{key}: {on_disk.get(key)!r} on disk, {value!r} asked" for key, value in settings.items() if on_disk.get(key) != value]
-        if differing:
-            raise ValueError(f"run {out} was started with other settings ({'; '.join(differing)}); pick another out= or delete it")
-        return
-    write_json_atomic(path, settings)
-
-
-def load_training_state(path: Path) -> dict:
-    try:
-        return torch.load(path, weights_only=True, map_location="cpu")  # written on any device, loaded on this one
-    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError) as error:
-        lines = str(error).strip().splitlines()
-        raise ValueError(f"{path} is not a readable training state ({lines[0] if lines else type(error).__name__}); "
-                         f"delete it to start the run over") from None
-
-
 def _save_state(path: Path, model, optimizer, shuffle: torch.Generator, history: list[dict]) -> None:
-    buffer = io.BytesIO()
-    torch.save({"epoch": len(history), "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                "shuffle": shuffle.get_state(), "history": history}, buffer)
-    write_bytes_atomic(path, buffer.getvalue())
+    save_training_state(path, {"epoch": len(history), "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                               "shuffle": shuffle.get_state(), "history": history})
 
 
 def _write_log(path: Path, history: list[dict]) -> None:
@@ -187,7 +100,7 @@ def train_reward_from_scratch(cfg: TrainRewardConfig) -> RewardRun:
     k = cfg.segment_length
 
     # --- pairs and labels: drawn once, then read back from the query tables ---
-    state = load_training_state(out / STATE) if (out / STATE).exists() else None
+    state = load_training_state(out / TRAINING_STATE) if (out / TRAINING_STATE).exists() else None
     if state is None:
         data = seeded_generator(cfg.seed, _DATA_STREAM)
         train_index, heldout_index = split_episodes(len(episodes), cfg.heldout_episode_fraction, data)
@@ -227,7 +140,7 @@ def train_reward_from_scratch(cfg: TrainRewardConfig) -> RewardRun:
         row = {"epoch": epoch + 1, **_metrics("train", model, train_pairs), **_metrics("val", model, heldout_pairs)}
         row["time/epoch_s"] = time.perf_counter() - start
         history.append(row)
-        _save_state(out / STATE, model, optimizer, shuffle, history)  # the resume point goes first
+        _save_state(out / TRAINING_STATE, model, optimizer, shuffle, history)  # the resume point goes first
         model.save(out / MODEL)
         _write_log(out / LOG, history)
         bar.set_postfix(val_accuracy=f"{row['val/accuracy']:.3f}")

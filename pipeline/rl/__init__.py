@@ -1,8 +1,8 @@
 """Learners assembled from TorchRL parts: PPO and SAC on TorchRL's Trainer, their models, hooks and reward transforms."""
-from pipeline.rl.hooks import EpisodeStats, Evaluation, ObservationStatsHook, OptimizationStats, ReplayBufferHook, resume
+from pipeline.rl.hooks import EpisodeStats, Evaluation, ObservationStatsHook, OptimizationStats, ReplayBufferHook
 from pipeline.rl.models import RunningNorm, make_actor, make_critic
 from pipeline.rl.ppo import estimate_advantages, make_ppo_env, make_ppo_reward, make_ppo_trainer, train_ppo
-from pipeline.rl.rewards import CollectedBatches, ReturnScaling, make_reward_transform
+from pipeline.rl.rewards import make_reward_postproc, make_reward_transform
 from pipeline.rl.sac import make_sac_trainer, train_sac
 from pipeline.rl.feedback import EpisodeIndex, FeedbackHook
 
@@ -20,12 +20,10 @@ __all__ = [
     "make_actor",
     "make_critic",
     "make_reward_transform",
-    "ReturnScaling",
-    "CollectedBatches",
+    "make_reward_postproc",
     "ReplayBufferHook",
     "ObservationStatsHook",
     "EpisodeStats",
     "OptimizationStats",
     "Evaluation",
-    "resume",
 ]

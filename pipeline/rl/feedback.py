@@ -8,7 +8,7 @@ runs one feedback session:
    found by sorting the rows by ``episode`` and ``step_count``, which :class:`EpisodeIndex`
    stores with every transition);
 2. the ``queries_per_session`` most informative of them by ``method`` (uniform,
-   disagreement or entropy: :func:`~pipeline.meta.queries.select_queries`);
+   disagreement or entropy: :func:`~pipeline.preferences.query_selection.select_queries`);
 3. labels from the labeler on the env's true rewards of both segments (a simulated
    :class:`~pipeline.preferences.Teacher`, or anything with its ``label`` method), or, with
    ``live`` segments, from a person (:class:`~pipeline.labelling.HumanLabeler`): the pairs
@@ -40,7 +40,7 @@ from torchrl.trainers import Trainer, TrainerHookBase
 
 from pipeline.envs import MUJOCO_STATE_KEY
 from pipeline.meta.algorithms import adapt
-from pipeline.meta.queries import QUERY_METHODS, select_queries
+from pipeline.preferences.query_selection import QUERY_METHODS, select_queries
 from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model, fit_epoch
 
 __all__ = ["EpisodeIndex", "FeedbackHook", "human_labeler", "StateEntropyReward", "UPDATE_RULES", "segment_starts_in", "relabel_buffer"]
@@ -198,7 +198,7 @@ class FeedbackHook(TrainerHookBase):
         start_frame (int): frames before the first session.
         queries_per_session (int): queries labelled per session (the last one may get fewer).
         budget (int): total queries, ``>= queries_per_session``.
-        method (str): one of :data:`~pipeline.meta.queries.QUERY_METHODS`.
+        method (str): one of :data:`~pipeline.preferences.query_selection.QUERY_METHODS`.
         segment_length (int): steps per segment (25, the report's).
         num_candidates (int): candidate pairs drawn per session, ``>= queries_per_session``.
         recent_frames (int): the newest transitions segments are drawn from.

@@ -1,4 +1,4 @@
-"""Trainer hooks shared by rewardpipe's learners, and resuming a run from its checkpoints.
+"""Trainer hooks shared by rewardpipe's learners (resuming a run is :func:`pipeline.runs.resume`).
 
 Each hook registers itself on a :class:`torchrl.trainers.Trainer` at the stage it needs;
 what it logs goes through the Trainer's logger (CSV or TensorBoard) against the frame
@@ -15,8 +15,7 @@ count, under ``train/``, ``eval/`` and ``time/``:
   (``train/loss_*`` and diagnostics), the learning rate and ``time/fps``;
 - :class:`Evaluation`: ``post_steps_log``, deterministic evaluation episodes every N
   frames (``eval/success_rate``, ``eval/return``; multi-task runs also per task), optionally a video; ``shutdown``
-  closes its envs;
-- :func:`resume`: restores the newest checkpoint of the Trainer's rotation.
+  closes its envs.
 """
 from __future__ import annotations
 
@@ -33,16 +32,15 @@ from torch import nn
 from torchrl.data import ReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.checkpoint import CheckpointError, CheckpointRotation
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 from torchrl.trainers import Trainer, TrainerHookBase
 
-from pipeline.io import refuse_pickles, write_bytes_atomic
+from pipeline.io import write_bytes_atomic
 from pipeline.rl.models import RunningNorm
 
 __all__ = [
     "ReplayBufferHook", "ObservationStatsHook", "EpisodeStats", "OptimizationStats", "Evaluation",
-    "VIDEO_FORMATS", "CSVLoggerWithGif", "make_logger", "refuse_unsafe_checkpoint", "resume",
+    "VIDEO_FORMATS", "CSVLoggerWithGif", "make_logger",
 ]
 
 
@@ -347,48 +345,6 @@ class Evaluation(TrainerHookBase):
         trainer.register_op("post_steps_log", self)
         trainer.register_op("shutdown", self.close)
         trainer.register_module(name, self)
-
-
-def _drop_rows_after(scalars: Path, frames: int) -> None:
-    """Remove the CSV rows logged after ``frames`` (by a run killed after its last checkpoint)."""
-    for path in scalars.rglob("*.csv"):
-        rows = path.read_text().splitlines(keepends=True)
-        write_bytes_atomic(path, "".join(row for row in rows if int(row.split(",", 1)[0]) <= frames).encode())
-
-
-def refuse_unsafe_checkpoint(directory: str | Path) -> None:
-    """:func:`~pipeline.io.refuse_pickles` on the newest checkpoint of a rotation ``directory``, if there is one.
-
-    The config checks run it, so a poisoned run is refused before Hydra writes to it; :func:`resume` checks again.
-    """
-    latest = CheckpointRotation(directory, keep_last=1).latest()
-    if latest is not None:
-        refuse_pickles(latest)
-
-
-def resume(trainer: Trainer) -> bool:
-    """Restore the newest checkpoint of the Trainer's ``checkpoint_rotation``; ``False`` if there is none.
-
-    Everything the Trainer registered comes back: the policy and critic (with their
-    observation statistics), the optimizer, the collector (its frame count and the env
-    transforms' state, e.g. the return scaling), every hook with a state (learning-rate
-    schedule, next evaluation), the logger's counters and the RNG states. Tensors are read with
-    ``weights_only=True``; the checkpoint (replay buffer included) is refused first if it holds
-    a pickle, which torchrl's loaders would unpickle. Rows that a CSV logger wrote after the
-    checkpoint are dropped, so no frame is logged twice; envs restart with new episodes.
-    """
-    latest = None if trainer.checkpoint_rotation is None else trainer.checkpoint_rotation.latest()
-    if latest is None:
-        return False
-    refuse_pickles(latest)
-    try:
-        trainer.load_from_file(latest, weights_only=True)
-    except CheckpointError as error:  # e.g. a run of an older rewardpipe, whose Trainer held other parts
-        raise ValueError(f"cannot resume from {latest}: {error}; "
-                         "resume it with the rewardpipe that wrote it, or pick another run_dir") from None
-    if isinstance(trainer.logger, CSVLogger):
-        _drop_rows_after(Path(trainer.logger.experiment.log_dir) / "scalars", trainer.collected_frames)
-    return True
 
 
 #: ``logger.video_format`` with the CSV logger: TorchRL's (``pt``, ``mp4`` with torchcodec) and ``gif``.

@@ -40,7 +40,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.checkpoint import Checkpoint, CheckpointRotation
@@ -55,7 +54,6 @@ from torchrl.trainers import DefaultOptimizationStepper, LRSchedulerHook, Traine
 from pipeline.data.episodes import dataset_bytes
 from pipeline.devices import resolve_device
 from pipeline.envs import ENV_BYTES, MAX_EPISODE_STEPS, PROCESS_BYTES, make_batched_env, make_env, make_multitask_env
-from pipeline.io import read_config_yaml, write_bytes_atomic
 from pipeline.rl.collection import learner_envs, make_collector, register_weight_pushes
 from pipeline.rl.hooks import (
     EpisodeStats,
@@ -64,20 +62,17 @@ from pipeline.rl.hooks import (
     OptimizationStats,
     ReplayBufferHook,
     make_logger,
-    refuse_unsafe_checkpoint,
-    resume,
 )
 from pipeline.rl.models import RunningNorm, make_actor, make_critic
 from pipeline.rl.ppo_loss import make_ppo_loss
-from pipeline.rl.rewards import CollectedBatches, ReturnScaling, make_reward_transform
-from transforms import TaskOneHot
+from pipeline.rl.rewards import make_reward_postproc
+from pipeline.runs import check_run_dir, resume, write_run_config
+from transforms import ReturnScaling, TaskOneHot
 
-__all__ = ["check_run_dir", "write_run_config", "envs_and_batch_bytes", "memory_bytes", "run_tasks", "make_ppo_env", "make_ppo_reward", "estimate_advantages", "loss_inputs", "make_ppo_trainer", "train_ppo"]
+__all__ = ["envs_and_batch_bytes", "memory_bytes", "run_tasks", "make_ppo_env", "make_ppo_reward", "estimate_advantages", "loss_inputs", "make_ppo_trainer", "train_ppo"]
 
 SHAPED_REWARD_KEY = ("next", "shaped_reward")  # a subgoal run's reward before return scaling
 EVAL_SEED_OFFSET = 10_000  # evaluation envs draw other goals than the training envs
-RESUMABLE_KEYS = {"progress", "collector.total_frames", "collector.ray_address", "device"}  # may change when a run resumes
-ADDED_KEYS = {"collector.backend": "local", "collector.num_collectors": 1}  # newer than some run dirs: what their runs had
 #: memory of one collected frame with what training adds to it (GAE's outputs, the minibatch buffer's copy):
 #: ~450 B collected on reach-v3 (with or without a subgoal reward), counted twice.
 FRAME_BYTES = 1024
@@ -136,17 +131,16 @@ def make_ppo_env(cfg, num_envs: int, seed: int, *, logger: Logger | None = None)
 def make_ppo_reward(cfg, env: TransformedEnv) -> tuple[Compose | None, ReturnScaling | None]:
     """What PPO learns from, computed on each collected ``[env, time]`` batch (the Collector's ``postproc``).
 
-    The run's reward transform (SubgoalReward for ``reward.kind: subgoal``; checked against
-    ``env``'s observation here, so a mismatch fails before training), then CleanRL's
+    The run's reward on each batch (:func:`~pipeline.rl.rewards.make_reward_postproc`: SubgoalReward for
+    ``reward.kind: subgoal``, checked against ``env`` there, so a mismatch fails before training), then CleanRL's
     return scaling and reward clip. Returns the composed postproc (``None``: the env's
     reward as it is) and the :class:`ReturnScaling` in it, whose statistics the
     checkpoint must hold.
     """
     parts, scaling = [], None
-    reward = make_reward_transform(cfg.reward, task=run_tasks(cfg.env), seed=cfg.seed)
-    if reward is not None:
-        reward.check_observation_spec(env.observation_spec)
-        parts.append(CollectedBatches(reward, context=reward.planner.history_length))
+    relabel = make_reward_postproc(cfg.reward, env, task=run_tasks(cfg.env), seed=cfg.seed)
+    if relabel is not None:
+        parts.append(relabel)
         # what the agent is trained on, before scaling: EpisodeStats logs its episode sums (train/shaped_return)
         parts.append(RenameTransform(in_keys=[("next", "reward")], out_keys=[SHAPED_REWARD_KEY], create_copy=True))
     if cfg.env.normalize_rewards:
@@ -178,7 +172,7 @@ def loss_inputs(loss: ClipPPOLoss) -> list:
 def make_ppo_trainer(cfg) -> Trainer:
     """Assemble PPO for ``cfg`` (a :class:`~pipeline.config.TrainPPOConfig`).
 
-    Resumes the run in ``cfg.run_dir`` if it has a checkpoint (:func:`~pipeline.rl.hooks.resume`).
+    Resumes the run in ``cfg.run_dir`` if it has a checkpoint (:func:`~pipeline.runs.resume`).
     """
     # ---- seeding: the same seed gives the same networks, goals, actions and minibatches
     random.seed(cfg.seed)
@@ -288,40 +282,6 @@ def make_ppo_trainer(cfg) -> Trainer:
     register_weight_pushes(trainer, actor)  # ray: after ObservationStatsHook, so each batch sees the updated statistics
     resume(trainer)
     return trainer
-
-
-def _flat(tree: dict, prefix: str = "") -> dict:
-    """``{"a": {"b": 1}}`` -> ``{"a.b": 1}``."""
-    flat = {}
-    for key, value in tree.items():
-        flat.update(_flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
-    return flat
-
-
-def check_run_dir(cfg) -> None:
-    """One-line ``ValueError`` for a run dir whose ``config.yaml`` is unreadable or holds other settings, or
-    whose newest checkpoint holds a pickle.
-
-    The config schemas call it, so a run that cannot resume is refused before Hydra writes to the run dir.
-    """
-    refuse_unsafe_checkpoint(Path(cfg.run_dir) / "checkpoints")
-    path = Path(cfg.run_dir) / "config.yaml"
-    if not path.exists():
-        return
-    saved = _flat(OmegaConf.to_container(read_config_yaml(path)))
-    current = _flat(OmegaConf.to_container(OmegaConf.structured(cfg)))
-    changed = sorted(k for k in saved.keys() | current.keys() if saved.get(k, ADDED_KEYS.get(k)) != current.get(k))
-    changed = [key for key in changed if key not in RESUMABLE_KEYS]
-    if changed:
-        raise ValueError(
-            f"{cfg.run_dir} holds a run with other settings ({', '.join(changed)}); "
-            "resume it with those or pick another run_dir"
-        )
-
-
-def write_run_config(cfg) -> None:
-    """Write the resolved ``config.yaml`` once the trainer is built: a run that cannot resume leaves the old one."""
-    write_bytes_atomic(Path(cfg.run_dir) / "config.yaml", OmegaConf.to_yaml(OmegaConf.structured(cfg)).encode())
 
 
 def train_ppo(cfg) -> Trainer:

@@ -54,14 +54,14 @@ from pipeline.devices import resolve_device
 from pipeline.envs import ACTION_DIM, MUJOCO_STATE_KEY, OBS_DIM, make_batched_env
 from pipeline.rl.collection import learner_envs, make_collector, register_weight_pushes
 from pipeline.rl.feedback import EpisodeIndex, FeedbackHook, StateEntropyReward
-from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, ReplayBufferHook, make_logger, resume
+from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, ReplayBufferHook, make_logger
 from pipeline.rl.models import ACTIVATIONS
-from pipeline.rl.ppo import EVAL_SEED_OFFSET, check_run_dir, envs_and_batch_bytes, write_run_config
-from pipeline.rl.rewards import CollectedBatches, make_reward_transform
+from pipeline.rl.ppo import EVAL_SEED_OFFSET, envs_and_batch_bytes
+from pipeline.rl.rewards import make_reward_postproc
 from pipeline.rl.sac_loss import LeanSACLoss
-from transforms import PreferenceReward
+from pipeline.runs import check_run_dir, resume, write_run_config
 
-__all__ = ["records_state", "make_sac_env", "make_sac_reward", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "BUFFER_KEYS", "TRANSITION_BYTES", "memory_bytes", "SafeReplayBuffer"]
+__all__ = ["records_state", "make_sac_env", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "BUFFER_KEYS", "TRANSITION_BYTES", "memory_bytes", "SafeReplayBuffer"]
 
 #: what the buffer stores: the loss's inputs, the env's reward, and what segments need
 #: (``episode`` and ``step_count``, so a segment never crosses an episode boundary).
@@ -109,18 +109,6 @@ def make_sac_env(cfg, num_envs: int, seed: int, *, evaluation: bool = False) -> 
         cfg.env.task, num_envs, seed, num_workers=cfg.env.num_workers, max_episode_steps=cfg.env.max_episode_steps,
         record_state=records_state(cfg) and not evaluation,
     )
-
-
-def make_sac_reward(cfg, env: TransformedEnv) -> PreferenceReward | None:
-    """The run's learned reward (``None``: the env's), checked against ``env``'s observation and action sizes.
-
-    It relabels whole batches (the Collector's ``postproc``, the buffer after feedback), so it
-    is not attached to the env, and the size check that attaching would run is done here.
-    """
-    reward = make_reward_transform(cfg.reward, task=cfg.env.task, seed=cfg.seed)
-    if reward is not None:
-        reward.check_dims(env.observation_spec, env.full_action_spec["action"])
-    return reward
 
 
 def make_sac_actor(observation_dim: int, action_spec, hidden_sizes, activation: str = "relu") -> ProbabilisticActor:
@@ -190,7 +178,7 @@ def make_sac_trainer(cfg) -> Trainer:
 
     # ---- env, and the learned reward (if any) that relabels each collected batch
     env = make_sac_env(cfg, learner_envs(cfg), cfg.seed)
-    reward = make_sac_reward(cfg, env)
+    relabel = make_reward_postproc(cfg.reward, env, task=cfg.env.task, seed=cfg.seed)  # its transform also relabels the buffer
     observation_dim = env.observation_spec["observation"].shape[-1]
     action_spec = env.action_spec_unbatched
 
@@ -204,7 +192,7 @@ def make_sac_trainer(cfg) -> Trainer:
     # learned reward stay on the CPU; the policy's inputs and actions, and each sampled minibatch, cross to the device.
     # Ray: workers step CPU copies of the actor (pipeline/rl/collection.py); the reward still labels batches here
     collector = make_collector(
-        cfg, env, actor, functools.partial(make_sac_env, cfg), postproc=None if reward is None else CollectedBatches(reward),
+        cfg, env, actor, functools.partial(make_sac_env, cfg), postproc=relabel,
         device=device, init_random_frames=cfg.collector.init_random_frames,
     )
 
@@ -254,7 +242,7 @@ def make_sac_trainer(cfg) -> Trainer:
         until = cfg.collector.init_random_frames + cfg.feedback.unsupervised_frames
         StateEntropyReward(buffer, until, k=cfg.feedback.entropy_k).register(trainer)
     if cfg.feedback.budget:
-        FeedbackHook.from_config(cfg, buffer, reward).register(trainer)
+        FeedbackHook.from_config(cfg, buffer, relabel.transform).register(trainer)
     EpisodeStats().register(trainer)
     OptimizationStats().register(trainer)
     if cfg.eval.every_frames:

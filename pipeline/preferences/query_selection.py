@@ -1,8 +1,10 @@
-"""Which candidate pairs to ask the teacher about when adapting: uniform, ensemble disagreement, entropy.
+"""Which candidate pairs to ask the teacher about: uniform, ensemble disagreement, entropy.
 
 HS22 pick the adaptation queries by the disagreement of the reward ensemble [Dan+15], the
-step the report left out for lack of time. All three scores are computed in one forward pass
-of the candidates, from ``P[sigma0 > sigma1] = sigmoid(logit)`` per member:
+step the report left out for lack of time; ``rewardpipe adapt`` and SAC's online feedback
+(PEBBLE's loop, :mod:`pipeline.rl.feedback`) choose with the same functions. All three scores
+are computed in one forward pass of the candidates, from ``P[sigma0 > sigma1] = sigmoid(logit)``
+per member:
 
 * ``"uniform"``: ``k`` candidates without replacement, from ``generator``;
 * ``"disagreement"``: the ``k`` largest standard deviations over members of ``P`` (PEBBLE's

@@ -1,0 +1,150 @@
+"""A run's folder, shared by every command that trains: its settings, its seeding and its resume point.
+
+Every training command reruns into the same folder to resume, so each checks first that the folder
+holds a run of the same settings, in one of two formats (kept apart because existing run folders hold
+them and resume from them):
+
+* ``rewardpipe train`` (PPO, SAC): ``config.yaml``, the whole resolved config, compared key by key
+  except :data:`RESUMABLE_KEYS` (:func:`check_run_dir`, :func:`write_run_config`);
+* ``train-reward`` and ``pretrain``: ``settings.json``, the job's settings less what may change on
+  resumption (:func:`open_run`).
+
+The resume point of PPO, SAC and pretrain is TorchRL's Trainer checkpoint in ``checkpoints/``
+(:func:`resume`, :func:`refuse_unsafe_checkpoint`); train-reward's is its own ``training_state.pt``
+(:func:`save_training_state`, :func:`load_training_state`). :func:`seeded_generator` gives each use of
+a run's seed its own stream, so that the pairs drawn do not depend on how many shuffles came before.
+"""
+from __future__ import annotations
+
+import io
+import json
+import pickle
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+from torchrl.checkpoint import CheckpointError, CheckpointRotation
+from torchrl.record.loggers import CSVLogger
+from torchrl.trainers import Trainer
+
+from pipeline.io import read_config_yaml, refuse_pickles, write_bytes_atomic, write_json_atomic
+
+__all__ = [
+    "CHECKPOINTS", "SETTINGS", "TRAINING_STATE", "RESUMABLE_KEYS", "seeded_generator", "open_run", "check_run_dir",
+    "write_run_config", "refuse_unsafe_checkpoint", "resume", "save_training_state", "load_training_state",
+]
+
+CHECKPOINTS, SETTINGS, TRAINING_STATE = "checkpoints", "settings.json", "training_state.pt"
+RESUMABLE_KEYS = {"progress", "collector.total_frames", "collector.ray_address", "device"}  # may change when a run resumes
+ADDED_KEYS = {"collector.backend": "local", "collector.num_collectors": 1}  # newer than some run dirs: what their runs had
+
+
+def seeded_generator(seed: int, stream: int) -> torch.Generator:
+    """An independent generator per use of ``seed`` (data draws vs minibatch shuffles)."""
+    return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, stream]).generate_state(1)[0]))
+
+
+def open_run(out: Path, settings: dict) -> None:
+    """Write the run's settings, or check that a run being resumed has the same ones."""
+    path = out / SETTINGS
+    if path.exists():
+        on_disk = json.loads(path.read_text())
+        differing = [f"{key}: {on_disk.get(key)!r} on disk, {value!r} asked" for key, value in settings.items() if on_disk.get(key) != value]
+        if differing:
+            raise ValueError(f"run {out} was started with other settings ({'; '.join(differing)}); pick another out= or delete it")
+        return
+    write_json_atomic(path, settings)
+
+
+def _flat(tree: dict, prefix: str = "") -> dict:
+    """``{"a": {"b": 1}}`` -> ``{"a.b": 1}``."""
+    flat = {}
+    for key, value in tree.items():
+        flat.update(_flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
+    return flat
+
+
+def check_run_dir(cfg) -> None:
+    """One-line ``ValueError`` for a run dir whose ``config.yaml`` is unreadable or holds other settings, or
+    whose newest checkpoint holds a pickle.
+
+    The config schemas call it, so a run that cannot resume is refused before Hydra writes to the run dir.
+    """
+    refuse_unsafe_checkpoint(Path(cfg.run_dir) / CHECKPOINTS)
+    path = Path(cfg.run_dir) / "config.yaml"
+    if not path.exists():
+        return
+    saved = _flat(OmegaConf.to_container(read_config_yaml(path)))
+    current = _flat(OmegaConf.to_container(OmegaConf.structured(cfg)))
+    changed = sorted(k for k in saved.keys() | current.keys() if saved.get(k, ADDED_KEYS.get(k)) != current.get(k))
+    changed = [key for key in changed if key not in RESUMABLE_KEYS]
+    if changed:
+        raise ValueError(
+            f"{cfg.run_dir} holds a run with other settings ({', '.join(changed)}); "
+            "resume it with those or pick another run_dir"
+        )
+
+
+def write_run_config(cfg) -> None:
+    """Write the resolved ``config.yaml`` once the trainer is built: a run that cannot resume leaves the old one."""
+    write_bytes_atomic(Path(cfg.run_dir) / "config.yaml", OmegaConf.to_yaml(OmegaConf.structured(cfg)).encode())
+
+
+def _drop_rows_after(scalars: Path, frames: int) -> None:
+    """Remove the CSV rows logged after ``frames`` (by a run killed after its last checkpoint)."""
+    for path in scalars.rglob("*.csv"):
+        rows = path.read_text().splitlines(keepends=True)
+        write_bytes_atomic(path, "".join(row for row in rows if int(row.split(",", 1)[0]) <= frames).encode())
+
+
+def refuse_unsafe_checkpoint(directory: str | Path) -> None:
+    """:func:`~pipeline.io.refuse_pickles` on the newest checkpoint of a rotation ``directory``, if there is one.
+
+    The config checks run it, so a poisoned run is refused before Hydra writes to it; :func:`resume` checks again.
+    """
+    latest = CheckpointRotation(directory, keep_last=1).latest()
+    if latest is not None:
+        refuse_pickles(latest)
+
+
+def resume(trainer: Trainer) -> bool:
+    """Restore the newest checkpoint of the Trainer's ``checkpoint_rotation``; ``False`` if there is none.
+
+    Everything the Trainer registered comes back: the policy and critic (with their
+    observation statistics), the optimizer, the collector (its frame count and the env
+    transforms' state, e.g. the return scaling), every hook with a state (learning-rate
+    schedule, next evaluation), the logger's counters and the RNG states. Tensors are read with
+    ``weights_only=True``; the checkpoint (replay buffer included) is refused first if it holds
+    a pickle, which torchrl's loaders would unpickle. Rows that a CSV logger wrote after the
+    checkpoint are dropped, so no frame is logged twice; envs restart with new episodes.
+    """
+    latest = None if trainer.checkpoint_rotation is None else trainer.checkpoint_rotation.latest()
+    if latest is None:
+        return False
+    refuse_pickles(latest)
+    try:
+        trainer.load_from_file(latest, weights_only=True)
+    except CheckpointError as error:  # e.g. a run of an older rewardpipe, whose Trainer held other parts
+        raise ValueError(f"cannot resume from {latest}: {error}; "
+                         "resume it with the rewardpipe that wrote it, or pick another run_dir") from None
+    if isinstance(trainer.logger, CSVLogger):
+        _drop_rows_after(Path(trainer.logger.experiment.log_dir) / "scalars", trainer.collected_frames)
+    return True
+
+
+def save_training_state(path: Path, state: dict) -> None:
+    """train-reward's resume point: ``state`` (tensors and plain containers) by ``torch.save``, written atomically."""
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    write_bytes_atomic(path, buffer.getvalue())
+
+
+def load_training_state(path: Path) -> dict:
+    """What :func:`save_training_state` wrote, with torch's weights-only unpickler; one-line ``ValueError`` if unreadable."""
+    try:
+        return torch.load(path, weights_only=True, map_location="cpu")  # written on any device, loaded on this one
+    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError) as error:
+        lines = str(error).strip().splitlines()
+        raise ValueError(f"{path} is not a readable training state ({lines[0] if lines else type(error).__name__}); "
+                         f"delete it to start the run over") from None
