@@ -16,4 +16,6 @@ if [ ! -x /usr/bin/chromium ]; then
   fi
 fi
 export MUJOCO_GL=${MUJOCO_GL:-egl}
-.venv/bin/python -m pytest "$@"
+# One pytest worker per core; --dist loadscope keeps a module's tests (and its module-scoped fixtures: a Ray
+# instance, a reference sweep) on one worker. `bash scripts/test.sh -n 0` runs them in one process.
+.venv/bin/python -m pytest -n auto --dist loadscope "$@"
