@@ -1,7 +1,7 @@
 # rewardpipe adapt: a reward ensemble adapted to one valid task of a preference set from K chosen queries (HS22's adaptation).
 # Override any key on the command line: rewardpipe adapt init=runs/pretrain/maml/steps1-seed0/reward_ensemble.safetensors num_queries=25 method=disagreement
 defaults:
-  - adapt_schema          # types and ranges (pipeline/config.py)
+  - adapt_schema          # types and ranges (pipeline/config/)
   - _self_
 
 # --- the model to adapt ---

@@ -1,7 +1,7 @@
 # rewardpipe collect: episodes of scripted behaviour policies on one Meta-World task, to disk.
 # Override any key on the command line: rewardpipe collect task=drawer-open-v3 policy_mix.expert=400
 defaults:
-  - collect_schema   # types and ranges (pipeline/config.py)
+  - collect_schema   # types and ranges (pipeline/config/)
   - _self_
 
 task: reach-v3            # Meta-World v3 task name (pipeline.envs.TASKS)

@@ -2,7 +2,7 @@
 # The defaults are the full recipe; run the same command again to resume a killed build.
 # A small set: rewardpipe dataset train_tasks=[reach-v3] valid_tasks=[drawer-open-v3] num_goals=2 max_episode_steps=20
 defaults:
-  - dataset_schema   # types and ranges (pipeline/config.py)
+  - dataset_schema   # types and ranges (pipeline/config/)
   - _self_
 
 root: data/preference_sets/seed${seed}   # the set's folder: preference_set.json, then <split>/<task>/goal_XX/

@@ -2,7 +2,7 @@
 # rewardpipe label dataset_root=data/preference_sets/seed0 queries=runs/adapt/drawer-open-v3/disagreement-K25-none-seed0/queries_adapt.safetensors
 # then: rewardpipe adapt (same dataset_root, task, init, method, num_queries, seed) labels=<that folder>/answers.jsonl
 defaults:
-  - label_schema          # types and ranges (pipeline/config.py)
+  - label_schema          # types and ranges (pipeline/config/)
   - _self_
 
 queries: null             # (required) a QueryTable (.safetensors) of one task, e.g. the queries_adapt.safetensors of `rewardpipe adapt`

@@ -2,7 +2,7 @@
 # rewardpipe plot runs_glob='runs/train/window-open-v3/**' out=figures/window-open
 # rewardpipe plot runs='[runs/train/a,runs/train/b]' group_by='[reward.kind]' metrics='[eval/success_rate]'
 defaults:
-  - plot_schema   # types and ranges (pipeline/config.py)
+  - plot_schema   # types and ranges (pipeline/config/)
   - _self_
 
 runs: []                  # run dirs (each holds config.yaml and logs/, as rewardpipe train writes them)

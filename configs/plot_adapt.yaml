@@ -2,7 +2,7 @@
 # and prior setting, mean ± std over seeds (the report's Figures 3-8), and the queries a meta-init saves against scratch.
 # rewardpipe plot-adapt runs_glob='runs/adapt/**' out=figures/adapt
 defaults:
-  - plot_adapt_schema   # types and ranges (pipeline/config.py)
+  - plot_adapt_schema   # types and ranges (pipeline/config/)
   - _self_
 
 runs_glob: runs/adapt/**  # folders of rewardpipe adapt runs (** recurses); every result.json found is one run

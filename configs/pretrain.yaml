@@ -2,7 +2,7 @@
 # Override any key on the command line: rewardpipe pretrain algorithm=reptile inner_steps=5 outer_lr=0.1
 # Running the same command again resumes the run in out from its last checkpoint (outer_steps may grow).
 defaults:
-  - pretrain_schema       # types and ranges (pipeline/config.py)
+  - pretrain_schema       # types and ranges (pipeline/config/)
   - _self_
 
 # --- data: pairs drawn once per task, stored as query tables ---

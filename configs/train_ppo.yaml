@@ -2,7 +2,7 @@
 # Override any key on the command line: rewardpipe train env.task=drawer-open-v3 collector.total_frames=1000000
 # Running the same command again resumes the run in run_dir from its last checkpoint.
 defaults:
-  - train_schema   # types and ranges (pipeline/config.py)
+  - train_schema   # types and ranges (pipeline/config/)
   - _self_
 
 seed: 1                   # seeds networks, envs (goals) and sampling; same seed, same first losses

@@ -2,7 +2,7 @@
 # Override any key on the command line: rewardpipe train-reward task=lever-pull-v3 num_train_pairs=2000
 # Running the same command again resumes the run in out from its last checkpoint.
 defaults:
-  - train_reward_schema   # types and ranges (pipeline/config.py)
+  - train_reward_schema   # types and ranges (pipeline/config/)
   - _self_
 
 dataset_root: data/preference_sets/seed0   # a set built by `rewardpipe dataset`

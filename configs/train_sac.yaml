@@ -2,7 +2,7 @@
 # Override any key on the command line: rewardpipe train learner=sac env.task=drawer-open-v3 collector.total_frames=100000
 # Running the same command again resumes the run in run_dir from its last checkpoint.
 defaults:
-  - train_sac_schema   # types and ranges (pipeline/config.py)
+  - train_sac_schema   # types and ranges (pipeline/config/)
   - _self_
 
 algorithm: sac            # names this schema (pipeline.config.schema_of); not to be overridden

@@ -247,7 +247,7 @@ def check_command_line(command: str, overrides: Sequence[str]) -> list:
             except Exception as error:
                 raise ConfigError(f"bad value in {' '.join(combination) or 'the defaults'}: {_first_line(error)}") from None
             try:
-                checked.append(to_config(config_name(command), cfg))
+                checked.append(to_config(config_name(command), cfg, preflight=True))
             except Exception as error:
                 raise ConfigError(_first_line(error)) from None
     return checked

@@ -56,6 +56,7 @@ __all__ = [
     "GOAL_SLICE",
     "MUJOCO_STATE_KEY",
     "check_task",
+    "check_tasks",
     "GoalVariation",
     "RecordMujocoState",
     "mujoco_state",
@@ -102,6 +103,27 @@ def check_task(task: str) -> str:
     close = difflib.get_close_matches(str(task), TASKS, n=3, cutoff=0.6)
     hint = f"close matches: {', '.join(close)}" if close else "no close match"
     raise ValueError(f"unknown task {task!r}; {hint} (all {len(TASKS)} v3 tasks: pipeline.envs.TASKS)")
+
+
+def check_tasks(tasks, num_envs: int, num_workers: int, eval_episodes: int) -> None:
+    """A multi-task run's ``env.tasks``: known tasks, each once; envs, workers and evaluation episodes split evenly."""
+    tasks = list(tasks)
+    if not tasks:
+        raise ValueError("env.tasks must list at least one task (or be null: the single task env.task), got []")
+    for task in tasks:
+        try:
+            check_task(task)
+        except ValueError as error:
+            raise ValueError(f"env.tasks: {error}") from None
+    repeated = sorted({task for task in tasks if tasks.count(task) > 1})
+    if repeated:
+        raise ValueError(f"env.tasks must name each task once, got {', '.join(repeated)} more than once")
+    n = len(tasks)
+    for name, value in (("env.num_envs", num_envs), ("eval.num_episodes", eval_episodes)):
+        if value < 1 or value % n:
+            raise ValueError(f"{name}={value} must be a positive multiple of the {n} tasks of env.tasks")
+    if num_workers not in (1, n):
+        raise ValueError(f"env.num_workers={num_workers} must be 1 or {n} (one process per task of env.tasks)")
 
 
 def check_episode_steps(steps: int, name: str = "max_episode_steps") -> int:

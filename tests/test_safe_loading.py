@@ -268,7 +268,7 @@ def test_pretrain_does_not_resume_from_a_poisoned_checkpoint(preference_set, tmp
     longer = config(3)
     bad = poison_memmap(_component(tmp_path / "meta", "loss_module") / "state", marker)
     before = snapshot(tmp_path / "meta")
-    for resume in (config, lambda _: pretrain_reward_model(longer)):  # the config check, then resume's own
+    for resume in (lambda steps: config(steps).preflight(), lambda _: pretrain_reward_model(longer)):  # preflight, then resume's own
         with pytest.raises(UnsafeFileError) as error:
             resume(3)
         assert f"{bad} is a pickle" in one_line(error)
@@ -287,7 +287,7 @@ def test_train_reward_does_not_resume_from_a_poisoned_training_state(preference_
     state = tmp_path / "reward" / "training_state.pt"
     torch.save(Payload(marker), state)  # a torch file whose pickle would run the payload without weights_only
     before = snapshot(tmp_path / "reward")
-    for resume in (config, lambda _: train_reward_from_scratch(longer)):  # the config check, then the run's own
+    for resume in (lambda epochs: config(epochs).preflight(), lambda _: train_reward_from_scratch(longer)):  # preflight, then the run's own
         with pytest.raises(ValueError) as error:
             resume(2)
         assert one_line(error).startswith(f"{state} is not a readable training state (Weights only load failed")

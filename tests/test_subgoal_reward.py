@@ -375,10 +375,10 @@ def test_forward_needs_a_time_dimension():
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        ({"distance": "l1"}, "unknown distance 'l1'; expected one of cosine, mse"),
-        ({"mode": "multiply"}, "unknown mode 'multiply'; expected one of add, replace, potential"),
-        ({"weights": "linear"}, "unknown weights 'linear'; expected one of uniform, discounted"),
-        ({"mse_sign": "positive"}, "unknown mse_sign 'positive'; expected one of negative, report"),
+        ({"distance": "l1"}, "distance must be one of cosine, mse, progress, got 'l1'"),
+        ({"mode": "multiply"}, "mode must be one of add, replace, potential, got 'multiply'"),
+        ({"weights": "linear"}, "weights must be one of uniform, discounted, got 'linear'"),
+        ({"mse_sign": "positive"}, "mse_sign must be one of negative, report, got 'positive'"),
         ({"num_subgoals": 3}, r"num_subgoals must be an int in \[1, planner.horizon=2\], got 3"),
         ({"num_subgoals": 0}, r"num_subgoals must be an int in \[1, planner.horizon=2\], got 0"),
         ({"gamma": 1.5}, r"gamma must be in \(0, 1\], got 1.5"),

@@ -22,7 +22,7 @@ MSE_SIGNS = ("negative", "report")
 
 def _choice(name: str, value: str, allowed: Sequence[str]) -> str:
     if value not in allowed:
-        raise ValueError(f"unknown {name} {value!r}; expected one of {', '.join(allowed)}")
+        raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {value!r}")
     return value
 
 
@@ -134,6 +134,13 @@ class SubgoalReward(RewardRelabel):
         True
     """
 
+    @staticmethod
+    def check_args(distance: str = "cosine", mode: str = "add", weights: str = "uniform", mse_sign: str = "negative") -> None:
+        """One-line ``ValueError`` for a choice this transform does not know (the config schema asks it too)."""
+        for name, value, allowed in (("distance", distance, DISTANCES), ("mode", mode, MODES),
+                                     ("weights", weights, WEIGHTINGS), ("mse_sign", mse_sign, MSE_SIGNS)):
+            _choice(name, value, allowed)
+
     def __init__(
         self,
         planner: Planner,
@@ -156,10 +163,8 @@ class SubgoalReward(RewardRelabel):
     ):
         if not isinstance(planner, Planner):
             raise ValueError(f"planner must be a pipeline.planners.Planner, got {type(planner).__name__}")
-        self.distance = _choice("distance", distance, DISTANCES)
-        self.mode = _choice("mode", mode, MODES)
-        self.weighting = _choice("weights", weights, WEIGHTINGS)
-        self.mse_sign = _choice("mse_sign", mse_sign, MSE_SIGNS)
+        self.check_args(distance=distance, mode=mode, weights=weights, mse_sign=mse_sign)
+        self.distance, self.mode, self.weighting, self.mse_sign = distance, mode, weights, mse_sign
         num_subgoals = planner.horizon if num_subgoals is None else num_subgoals
         valid_int = isinstance(num_subgoals, int) and not isinstance(num_subgoals, bool)
         if not valid_int or not 1 <= num_subgoals <= planner.horizon:

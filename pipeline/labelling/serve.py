@@ -6,12 +6,15 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from pipeline.config import LabelConfig
 from pipeline.labelling.answers import AnswerLog, show_sides
 from pipeline.labelling.clips import RenderSettings, ReplayRenderer
 from pipeline.labelling.server import LabelServer, Session
 from pipeline.preferences import QueryTable
+
+if TYPE_CHECKING:
+    from pipeline.config import LabelConfig
 
 __all__ = ["LabelSummary", "answers_path", "serve_table"]
 

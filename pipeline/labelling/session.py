@@ -26,9 +26,28 @@ from pipeline.labelling.answers import apply_answers, show_sides
 from pipeline.labelling.server import LabelServer, SegmentRenderer, Session
 from pipeline.preferences import QueryTable, Teacher
 
-__all__ = ["ON_TIMEOUT", "HumanLabeler"]
+__all__ = ["ON_TIMEOUT", "HumanLabeler", "check_human_config"]
 
 ON_TIMEOUT = ("skip", "teacher")
+
+
+def check_human_config(human, task: str) -> None:
+    """One-line errors for a ``feedback.human`` section (configs/train_sac.yaml) that cannot serve ``task``'s clips."""
+    from pipeline.labelling.clips import check_camera
+    from pipeline.preferences import TEACHER_PRESETS
+
+    human.check("feedback.human.")  # the page's own keys (pipeline.config.preferences.PageConfig)
+    if not human.timeout_s > 0:
+        raise ValueError(f"feedback.human.timeout_s must be > 0, got {human.timeout_s}")
+    if human.on_timeout not in ON_TIMEOUT:
+        raise ValueError(f"feedback.human.on_timeout must be one of {', '.join(ON_TIMEOUT)}, got {human.on_timeout!r}")
+    if human.on_timeout == "teacher" and human.fallback_teacher not in TEACHER_PRESETS:
+        raise ValueError(f"feedback.human.on_timeout=teacher needs feedback.human.fallback_teacher, a simulated "
+                         f"teacher ({', '.join(TEACHER_PRESETS)}), got {human.fallback_teacher!r}")
+    try:
+        check_camera(task, human.camera)
+    except ValueError as error:
+        raise ValueError(f"feedback.human.{error}") from None
 
 
 class HumanLabeler:

@@ -43,11 +43,11 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDictBase
 
-from pipeline.config import AdaptConfig
 from pipeline.data.preference_sets import load_task_episodes
 from pipeline.io import write_json_atomic
 from pipeline.labelling.answers import apply_answers, read_answers
@@ -58,6 +58,9 @@ from pipeline.rewards.bradley_terry import evaluate_reward_model
 from pipeline.devices import resolve_device
 from pipeline.rewards.model import RewardEnsemble
 from pipeline.runs import seeded_generator
+
+if TYPE_CHECKING:
+    from pipeline.config import AdaptConfig
 
 __all__ = ["AdaptRun", "adapt_reward_model", "initial_ensemble"]
 

@@ -46,6 +46,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -53,7 +54,6 @@ from torchrl.checkpoint import Checkpoint, CheckpointError, CheckpointRotation
 from torchrl.record.loggers import CSVLogger
 from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
-from pipeline.config import PretrainConfig
 from pipeline.data.preference_sets import load_task_episodes, read_recipe
 from pipeline.io import save_safetensors, write_bytes_atomic
 from pipeline.meta.algorithms import MetaLearner, adapt, meta_batch
@@ -62,6 +62,9 @@ from pipeline.rewards.bradley_terry import evaluate_reward_model
 from pipeline.devices import resolve_device
 from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
 from pipeline.runs import CHECKPOINTS, open_run, resume, seeded_generator
+
+if TYPE_CHECKING:
+    from pipeline.config import PretrainConfig
 
 __all__ = ["PretrainRun", "INNER_LRS_SCHEMA", "MetaBatchCollector", "make_pretrain_trainer", "pretrain_reward_model"]
 

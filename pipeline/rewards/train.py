@@ -31,12 +31,12 @@ import io
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
-from pipeline.config import TrainRewardConfig
 from pipeline.data.preference_sets import load_task_episodes
 from pipeline.io import write_bytes_atomic
 from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, label_pairs, make_teacher, split_episodes
@@ -44,6 +44,9 @@ from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_mod
 from pipeline.devices import resolve_device
 from pipeline.rewards.model import RewardEnsemble
 from pipeline.runs import TRAINING_STATE, load_training_state, open_run, save_training_state, seeded_generator
+
+if TYPE_CHECKING:
+    from pipeline.config import TrainRewardConfig
 
 __all__ = ["RewardRun", "train_reward_from_scratch"]
 

@@ -31,9 +31,32 @@ from torchrl.collectors import BaseCollector, Collector
 from torchrl.envs import EnvBase
 from torchrl.trainers import Trainer
 
-__all__ = ["BACKENDS", "learner_envs", "collector_env", "joined", "make_collector", "register_weight_pushes"]
+__all__ = ["BACKENDS", "check_collection", "learner_envs", "collector_env", "joined", "make_collector", "register_weight_pushes"]
 
 BACKENDS = ("local", "ray")
+
+
+def check_collection(collector, env) -> None:
+    """One-line errors for a ``collector`` section (backend, collector count, ray) that cannot step ``env``'s envs."""
+    import importlib.util
+
+    if collector.backend not in BACKENDS:
+        raise ValueError(f"collector.backend must be one of {', '.join(BACKENDS)}, got {collector.backend!r}")
+    count = collector.num_collectors
+    if count < 1 or env.num_envs % count:
+        raise ValueError(f"collector.num_collectors={count} must be >= 1 and divide env.num_envs={env.num_envs}")
+    if collector.backend == "local":
+        if count != 1:
+            raise ValueError(f"collector.num_collectors={count} needs collector.backend=ray "
+                             "(local collects in the learner's process)")
+        return
+    if importlib.util.find_spec("ray") is None:
+        raise ImportError("collector.backend=ray needs ray, which is not installed: pip install 'rewardpipe[ray]'")
+    if env.num_workers != 1:
+        raise ValueError(f"env.num_workers={env.num_workers} must be 1 with collector.backend=ray: "
+                         "each collector is one process; spread the envs with collector.num_collectors")
+    if getattr(env, "tasks", None) is not None:
+        raise ValueError("env.tasks (a multi-task run) collects with collector.backend=local only, got collector.backend=ray")
 
 
 def learner_envs(cfg) -> int:

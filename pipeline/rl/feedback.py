@@ -265,6 +265,58 @@ class FeedbackHook(TrainerHookBase):
         )
         self._trainer: Trainer | None = None
 
+    @staticmethod
+    def check_config(cfg) -> None:
+        """One-line errors for a ``feedback`` section (configs/train_sac.yaml) the hook cannot run, before any work."""
+        from pipeline.preferences import TEACHER_PRESETS
+
+        fb, init_frames = cfg.feedback, cfg.collector.init_random_frames
+        for name, low in (("budget", 0), ("unsupervised_frames", 0), ("entropy_k", 1)):
+            if getattr(fb, name) < low:
+                raise ValueError(f"feedback.{name} must be >= {low}, got {getattr(fb, name)}")
+        if fb.method not in QUERY_METHODS or fb.update not in UPDATE_RULES:
+            name, choices = ("method", QUERY_METHODS) if fb.method not in QUERY_METHODS else ("update", UPDATE_RULES)
+            raise ValueError(f"feedback.{name} must be one of {', '.join(choices)}, got {getattr(fb, name)!r}")
+        if fb.budget and fb.unsupervised_frames and fb.start_frame < init_frames + fb.unsupervised_frames:
+            raise ValueError(f"feedback.start_frame={fb.start_frame} falls in the unsupervised phase; the first session "
+                             f"comes after collector.init_random_frames + feedback.unsupervised_frames = "
+                             f"{init_frames + fb.unsupervised_frames}")
+        if not fb.budget:
+            return
+        if cfg.reward.kind != "preference":
+            raise ValueError(f"feedback.budget={fb.budget} needs reward.kind=preference (a reward model to update), "
+                             f"got {cfg.reward.kind!r}")
+        if fb.queries_per_session < 1:
+            raise ValueError(f"feedback.queries_per_session must be >= 1, got {fb.queries_per_session}")
+        if fb.budget < fb.queries_per_session:
+            raise ValueError(f"feedback.budget={fb.budget} is below one session of "
+                             f"feedback.queries_per_session={fb.queries_per_session}")
+        if fb.teacher != "human" and fb.teacher not in TEACHER_PRESETS:
+            raise ValueError(f"feedback.teacher must name a simulated teacher ({', '.join(TEACHER_PRESETS)}) "
+                             f"or be human (a person in the browser), got {fb.teacher!r}")
+        if fb.teacher == "human":
+            from pipeline.labelling.session import check_human_config
+
+            check_human_config(fb.human, cfg.env.task)
+        if fb.update == "adapt" and not cfg.reward.preference.path:
+            raise ValueError("feedback.update=adapt adapts a meta-init: set reward.preference.path to a "
+                             "reward_ensemble.safetensors from rewardpipe pretrain (or use feedback.update=train)")
+        for name in ("every_frames", "segment_length", "num_candidates", "adapt_steps", "epochs", "batch_size"):
+            if getattr(fb, name) < 1:
+                raise ValueError(f"feedback.{name} must be >= 1, got {getattr(fb, name)}")
+        if fb.start_frame < 0:
+            raise ValueError(f"feedback.start_frame must be >= 0, got {fb.start_frame}")
+        if fb.segment_length > cfg.env.max_episode_steps:
+            raise ValueError(f"feedback.segment_length={fb.segment_length} exceeds env.max_episode_steps={cfg.env.max_episode_steps}")
+        if fb.num_candidates < fb.queries_per_session:
+            raise ValueError(f"feedback.num_candidates={fb.num_candidates} must be >= "
+                             f"feedback.queries_per_session={fb.queries_per_session}")
+        if fb.recent_frames < fb.segment_length:
+            raise ValueError(f"feedback.recent_frames={fb.recent_frames} must be >= feedback.segment_length={fb.segment_length}")
+        for name in ("adapt_lr", "lr"):
+            if not getattr(fb, name) > 0:
+                raise ValueError(f"feedback.{name} must be > 0, got {getattr(fb, name)}")
+
     @classmethod
     def from_config(cls, cfg, buffer: ReplayBuffer, reward) -> FeedbackHook:
         """The hook of a :class:`~pipeline.config.TrainSACConfig`'s ``feedback`` section."""

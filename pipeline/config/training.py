@@ -1,0 +1,439 @@
+"""``rewardpipe train``: PPO's schema (configs/train_ppo.yaml) and SAC's (configs/train_sac.yaml), on shared sections.
+
+The sections both learners have (the run's own keys, env, collector, model, logger, eval,
+checkpoint) are written once with their checks; each learner adds its own keys and sections.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import List, Optional
+
+from omegaconf import MISSING
+
+from pipeline.config.checks import at_least, check_memory, in_unit_interval, one_of, positive, section
+from pipeline.config.preferences import PageConfig
+from pipeline.devices import check_device
+from pipeline.envs import MAX_EPISODE_STEPS, OBS_DIM, check_episode_steps, check_task
+
+__all__ = ["TrainPPOConfig", "TrainSACConfig"]
+
+
+@dataclass
+class EnvConfig:
+    """``env``: the task and how many envs step it, in how many processes."""
+
+    task: str = MISSING
+    num_envs: int = MISSING
+    num_workers: int = MISSING
+    max_episode_steps: int = MISSING
+
+    def check(self, eval_episodes: int) -> None:
+        check_task(self.task)
+        at_least("env.num_envs", self.num_envs, 1)
+        at_least("env.num_workers", self.num_workers, 1)
+        if self.num_envs % self.num_workers:
+            raise ValueError(f"env.num_workers={self.num_workers} must divide env.num_envs={self.num_envs}")
+        if eval_episodes < 1 or eval_episodes % self.num_workers:
+            raise ValueError(f"eval.num_episodes={eval_episodes} must be a positive multiple of env.num_workers={self.num_workers}")
+        check_episode_steps(self.max_episode_steps, "env.max_episode_steps")
+
+
+@dataclass
+class CollectorConfig:
+    """``collector``: batches of frames and where they are collected (pipeline/rl/collection.py)."""
+
+    frames_per_batch: int = MISSING
+    total_frames: int = MISSING
+    backend: str = "local"
+    num_collectors: int = 1
+    ray_address: Optional[str] = None
+
+    def check(self, env: EnvConfig) -> None:
+        from pipeline.rl.collection import check_collection
+
+        check_collection(self, env)
+        frames = self.frames_per_batch
+        if frames < 1 or frames % env.num_envs:
+            raise ValueError(f"collector.frames_per_batch={frames} must be a positive multiple of env.num_envs={env.num_envs}")
+        if self.total_frames < frames:
+            raise ValueError(f"collector.total_frames={self.total_frames} must be >= collector.frames_per_batch={frames}")
+
+
+@dataclass
+class ModelConfig:
+    """``model``: the networks' widths and activation."""
+
+    hidden_sizes: List[int] = MISSING
+    activation: str = MISSING
+
+    def check(self) -> None:
+        from pipeline.rl.models import ACTIVATIONS
+
+        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
+            raise ValueError(f"model.hidden_sizes must be non-empty positive widths, got {list(self.hidden_sizes)}")
+        one_of("model.activation", self.activation, tuple(ACTIVATIONS))
+
+
+@dataclass
+class LoggerConfig:
+    """``logger``: where scalars and videos go."""
+
+    backend: str = MISSING
+    video_format: str = MISSING
+
+    def check(self) -> None:
+        import importlib.util
+
+        from pipeline.rl.hooks import VIDEO_FORMATS
+
+        one_of("logger.backend", self.backend, ("csv", "tensorboard"))
+        one_of("logger.video_format", self.video_format, VIDEO_FORMATS)
+        for needed, module, install in ((self.backend == "tensorboard", "tensorboard", "pip install 'rewardpipe[tensorboard]'"),
+                                        (self.video_format == "mp4", "torchcodec", "pip install 'torchcodec>=0.10'")):
+            if needed and importlib.util.find_spec(module) is None:
+                raise ImportError(f"{module} is not installed; {install}")
+
+
+@dataclass
+class EvalConfig:
+    """``eval``: deterministic evaluation episodes every ``every_frames`` frames (0: never)."""
+
+    every_frames: int = MISSING
+    num_episodes: int = MISSING
+    video: bool = MISSING
+    video_steps: int = MISSING
+
+
+@dataclass
+class CheckpointConfig:
+    """``checkpoint``: how often the run is saved, and how many saves are kept."""
+
+    every_frames: int = MISSING
+    keep_last: int = MISSING
+
+
+@dataclass
+class TrainingConfig:
+    """The keys every training run has; :meth:`check` checks them and the shared sections of a subclass."""
+
+    seed: int = MISSING
+    name: str = MISSING
+    run_dir: str = MISSING
+    num_threads: int = MISSING
+    device: str = "auto"  # pipeline.devices; a default, so that code building the schema directly need not name one
+    progress: bool = MISSING
+
+    def check(self) -> None:
+        at_least("num_threads", self.num_threads, 1)
+        check_device(self.device)
+        self.env.check(self.eval.num_episodes)
+        self.collector.check(self.env)
+        self.model.check()
+        self.logger.check()
+        at_least("eval.every_frames", self.eval.every_frames, 0)
+        at_least("eval.video_steps", self.eval.video_steps, 1)
+        at_least("checkpoint.every_frames", self.checkpoint.every_frames, 1)
+        at_least("checkpoint.keep_last", self.checkpoint.keep_last, 1)
+
+    def check_resources(self, memory_bytes: int, **sizes) -> None:
+        """Preflight: the run's memory estimate fits, and its run dir can be resumed (reads ``run_dir``)."""
+        from pipeline.runs import check_run_dir
+
+        check_memory(memory_bytes, {"env.num_envs": self.env.num_envs, "eval.num_episodes": self.eval.num_episodes,
+                                    "collector.frames_per_batch": self.collector.frames_per_batch, **sizes})
+        check_run_dir(self)
+
+
+# ---------------------------------------------------------------- PPO
+@dataclass
+class PPOEnvConfig(EnvConfig):
+    tasks: Optional[List[str]] = None  # a multi-task run (then ``task`` is unused)
+    normalize_observations: bool = MISSING
+    normalize_rewards: bool = MISSING
+    clip: float = MISSING
+
+
+@dataclass
+class PPOModelConfig(ModelConfig):
+    distribution: str = MISSING
+    init_log_std: float = MISSING
+
+
+@dataclass
+class PPOLossConfig:
+    gamma: float = MISSING
+    lmbda: float = MISSING
+    clip_epsilon: float = MISSING
+    clip_value: bool = MISSING
+    entropy_coef: float = MISSING
+    value_coef: float = MISSING
+    normalize_advantage: bool = MISSING
+
+
+@dataclass
+class PPOOptimConfig:
+    lr: float = MISSING
+    anneal_lr: bool = MISSING
+    adam_eps: float = MISSING
+    num_epochs: int = MISSING
+    num_minibatches: int = MISSING
+    max_grad_norm: float = MISSING
+
+
+@dataclass
+class PlannerConfig:
+    """``reward.planner``: the expert path planner of a subgoal reward (checked by pipeline.planners.build)."""
+
+    kind: str = MISSING
+    demos_root: str = MISSING
+    num_demos: int = MISSING
+    demo_seed: int = MISSING
+    demo_tasks: List[str] = field(default_factory=list)
+    horizon: int = MISSING
+    history_length: int = MISSING
+    time_window: Optional[int] = None
+    num_neighbours: int = MISSING
+    epochs: int = MISSING
+    path: Optional[str] = None
+
+
+@dataclass
+class SubgoalConfig:
+    """``reward.subgoal``: how SubgoalReward turns subgoals into a reward (its own checks: transforms/subgoal_reward.py)."""
+
+    distance: str = MISSING
+    mse_sign: str = MISSING
+    mode: str = MISSING
+    coef: float = MISSING
+    num_subgoals: Optional[int] = None
+    weights: str = MISSING
+    subgoal_discount: float = MISSING
+    gamma: float = MISSING
+    normalize: bool = MISSING
+    dims: Optional[List[int]] = None
+
+
+@dataclass
+class RewardConfig:
+    """``reward``: what PPO optimises (pipeline.rl.rewards)."""
+
+    kind: str = MISSING
+    subgoal: SubgoalConfig = field(default_factory=SubgoalConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+
+    def check(self) -> None:
+        from pipeline.planners.build import check_planner_config
+        from pipeline.rl.rewards import check_reward_kind
+        from transforms.subgoal_reward import SubgoalReward
+
+        subgoal, planner = self.subgoal, self.planner
+        check_reward_kind(self.kind)
+        if self.kind == "preference":
+            raise ValueError("reward.kind=preference is SAC's: rewardpipe train learner=sac reward.kind=preference ...")
+        with section("reward.subgoal."):
+            SubgoalReward.check_args(subgoal.distance, subgoal.mode, subgoal.weights, subgoal.mse_sign)
+        if subgoal.dims is not None and not all(0 <= d < OBS_DIM for d in subgoal.dims):
+            raise ValueError(f"reward.subgoal.dims must index the {OBS_DIM} observation dims, got {list(subgoal.dims)}")
+        check_planner_config(planner)
+        if self.kind == "subgoal" and subgoal.num_subgoals is not None and not 1 <= subgoal.num_subgoals <= planner.horizon:
+            raise ValueError(f"reward.subgoal.num_subgoals={subgoal.num_subgoals} must be in [1, reward.planner.horizon={planner.horizon}]")
+        if planner.horizon > MAX_EPISODE_STEPS:
+            raise ValueError(f"reward.planner.horizon={planner.horizon} must be < the demos' {MAX_EPISODE_STEPS + 1} states")
+        if self.kind == "subgoal" and subgoal.distance == "progress" and (planner.kind != "retrieval" or planner.history_length != 1):
+            raise ValueError("reward.subgoal.distance=progress needs reward.planner.kind=retrieval and history_length=1, "
+                             f"got {planner.kind} with history_length={planner.history_length}")
+
+
+@dataclass
+class TrainPPOConfig(TrainingConfig):
+    """``rewardpipe train`` (configs/train.yaml -> configs/train_ppo.yaml)."""
+
+    env: PPOEnvConfig = field(default_factory=PPOEnvConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    model: PPOModelConfig = field(default_factory=PPOModelConfig)
+    loss: PPOLossConfig = field(default_factory=PPOLossConfig)
+    optim: PPOOptimConfig = field(default_factory=PPOOptimConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+
+    def __post_init__(self):
+        from pipeline.envs import check_tasks
+        from pipeline.rl.models import DISTRIBUTIONS
+
+        env, optim = self.env, self.optim
+        if env.tasks is not None:
+            check_tasks(env.tasks, env.num_envs, env.num_workers, self.eval.num_episodes)
+        self.reward.check()
+        self.check()
+        positive("env.clip", env.clip)
+        one_of("model.distribution", self.model.distribution, DISTRIBUTIONS)
+        for name in ("gamma", "lmbda"):
+            in_unit_interval(f"loss.{name}", getattr(self.loss, name))
+        for name in ("clip_epsilon", "entropy_coef", "value_coef"):
+            at_least(f"loss.{name}", getattr(self.loss, name), 0.0)
+        for name in ("lr", "adam_eps", "max_grad_norm"):
+            positive(f"optim.{name}", getattr(optim, name))
+        at_least("optim.num_epochs", optim.num_epochs, 1)
+        if optim.num_minibatches < 1 or self.collector.frames_per_batch % optim.num_minibatches:
+            raise ValueError(f"optim.num_minibatches={optim.num_minibatches} must divide "
+                             f"collector.frames_per_batch={self.collector.frames_per_batch}")
+
+    def preflight(self) -> None:
+        """What reads disk, once per job before it starts: the saved planner, the memory estimate, the run dir."""
+        from pipeline.planners.build import check_saved_planner
+        from pipeline.rl.ppo import memory_bytes
+
+        check_saved_planner(self.reward.planner)
+        demos = {"reward.planner.num_demos": self.reward.planner.num_demos} if self.reward.kind == "subgoal" else {}
+        self.check_resources(memory_bytes(self), **demos)
+
+
+# ---------------------------------------------------------------- SAC
+@dataclass
+class SACCollectorConfig(CollectorConfig):
+    init_random_frames: int = MISSING
+
+
+@dataclass
+class SACBufferConfig:
+    capacity: int = MISSING
+    batch_size: int = MISSING
+
+
+@dataclass
+class SACLossConfig:
+    gamma: float = MISSING
+    alpha_init: float = MISSING
+    target_entropy: Optional[float] = None
+
+
+@dataclass
+class SACOptimConfig:
+    lr: float = MISSING
+    tau: float = MISSING
+    utd_ratio: float = MISSING
+    max_grad_norm: Optional[float] = None
+
+
+@dataclass
+class PreferenceModelConfig:
+    """``reward.preference``: the learned reward model (a saved ensemble, or a fresh one of these sizes)."""
+
+    path: Optional[str] = None
+    hidden_dim: int = MISSING
+    ensemble_size: int = MISSING
+    scale: float = MISSING
+    loc: float = MISSING
+
+
+@dataclass
+class SACRewardConfig:
+    kind: str = MISSING
+    preference: PreferenceModelConfig = field(default_factory=PreferenceModelConfig)
+
+
+@dataclass
+class HumanFeedbackConfig(PageConfig):
+    """``feedback.human``: the labelling page of ``feedback.teacher=human`` (checked by pipeline.labelling.session)."""
+
+    answers: Optional[str] = None
+    timeout_s: float = MISSING
+    on_timeout: str = MISSING
+    fallback_teacher: Optional[str] = None
+
+
+@dataclass
+class FeedbackConfig:
+    """``feedback``: online preference queries (checked by pipeline.rl.feedback.FeedbackHook)."""
+
+    budget: int = MISSING
+    queries_per_session: int = MISSING
+    every_frames: int = MISSING
+    start_frame: int = MISSING
+    method: str = MISSING
+    teacher: Optional[str] = None
+    update: str = MISSING
+    segment_length: int = MISSING
+    num_candidates: int = MISSING
+    recent_frames: int = MISSING
+    adapt_steps: int = MISSING
+    adapt_lr: float = MISSING
+    epochs: int = MISSING
+    batch_size: int = MISSING
+    lr: float = MISSING
+    unsupervised_frames: int = MISSING
+    entropy_k: int = MISSING
+    human: HumanFeedbackConfig = field(default_factory=HumanFeedbackConfig)
+
+
+@dataclass
+class TrainSACConfig(TrainingConfig):
+    """``rewardpipe train learner=sac`` (configs/learner/sac.yaml -> configs/train_sac.yaml)."""
+
+    algorithm: str = MISSING
+    env: EnvConfig = field(default_factory=EnvConfig)
+    collector: SACCollectorConfig = field(default_factory=SACCollectorConfig)
+    buffer: SACBufferConfig = field(default_factory=SACBufferConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: SACLossConfig = field(default_factory=SACLossConfig)
+    optim: SACOptimConfig = field(default_factory=SACOptimConfig)
+    reward: SACRewardConfig = field(default_factory=SACRewardConfig)
+    feedback: FeedbackConfig = field(default_factory=FeedbackConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+
+    @property
+    def optim_steps_per_batch(self) -> int:
+        """Updates after each collected batch: ``utd_ratio`` per frame."""
+        return round(self.optim.utd_ratio * self.collector.frames_per_batch)
+
+    def __post_init__(self):
+        from pipeline.rl.feedback import FeedbackHook
+
+        pref, frames = self.reward.preference, self.collector.frames_per_batch
+        if self.algorithm != "sac":
+            raise ValueError(f"algorithm must be sac in this schema, got {self.algorithm!r}")
+        self.check()
+        at_least("buffer.batch_size", self.buffer.batch_size, 1)
+        at_least("collector.init_random_frames", self.collector.init_random_frames, 0)
+        if self.buffer.capacity < frames:
+            raise ValueError(f"buffer.capacity={self.buffer.capacity} must hold one batch of collector.frames_per_batch={frames}")
+        one_of("reward.kind", self.reward.kind, ("env", "preference"))
+        in_unit_interval("loss.gamma", self.loss.gamma)
+        if not 0.0 < self.optim.tau <= 1.0:
+            raise ValueError(f"optim.tau must be in (0, 1], got {self.optim.tau}")
+        for name, value in (("loss.alpha_init", self.loss.alpha_init), ("optim.lr", self.optim.lr),
+                            ("optim.utd_ratio", self.optim.utd_ratio)):
+            positive(name, value)
+        if self.optim_steps_per_batch < 1:
+            raise ValueError(f"optim.utd_ratio={self.optim.utd_ratio} gives no update per batch of {frames} frames")
+        if self.optim.max_grad_norm is not None and not self.optim.max_grad_norm > 0:
+            raise ValueError(f"optim.max_grad_norm must be null or > 0, got {self.optim.max_grad_norm}")
+        if self.eval.video:
+            raise ValueError("eval.video is not supported by SAC runs yet; set eval.video=false")
+        if self.reward.kind == "preference" and not pref.path:
+            at_least("reward.preference.hidden_dim", pref.hidden_dim, 1)
+            at_least("reward.preference.ensemble_size", pref.ensemble_size, 1)
+            if not self.feedback.budget:
+                raise ValueError("reward.kind=preference needs reward.preference.path (a saved reward ensemble) "
+                                 "or feedback.budget > 0 to learn one")
+        FeedbackHook.check_config(self)
+
+    def preflight(self) -> None:
+        """What reads disk, once per job before it starts: the saved reward model, the memory estimate, the run dir."""
+        from pipeline.envs import ACTION_DIM
+        from pipeline.rl.sac import memory_bytes
+
+        path = self.reward.preference.path
+        if self.reward.kind == "preference" and path:
+            from pipeline.rewards.model import RewardEnsemble
+
+            arch = RewardEnsemble.from_checkpoint(path).architecture
+            if (arch.obs_dim, arch.action_dim) != (OBS_DIM, ACTION_DIM):
+                raise ValueError(f"reward model {path} takes observation {arch.obs_dim} + action {arch.action_dim} = "
+                                 f"{arch.input_dim} inputs, {self.env.task} gives observation {OBS_DIM} + action "
+                                 f"{ACTION_DIM} = {OBS_DIM + ACTION_DIM}")
+        self.check_resources(memory_bytes(self), **{"buffer.capacity": self.buffer.capacity})
