@@ -6,9 +6,9 @@ One batched env and TorchRL's Collector with a 64-64 tanh MLP policy, ``--frames
 frames per batch (PPO's 2048). Each planner's SubgoalReward runs in two places: as the
 Collector's ``postproc``, relabelling each collected batch at once (``BatchRelabel``,
 what ``rewardpipe train`` runs), and on top of the batched env, once per step.
-The progress potential (``distance="progress"``, experiment/progress_potential.yaml) is one
-more row. Configurations are interleaved over ``--repeats`` rounds and each keeps its best.
-Target: at most 5% overhead for the mean-path, retrieval and progress rewards. The last line is one JSON object.
+The progress potentials (``distance="progress"``: on all dims, experiment/progress_potential.yaml,
+and on the object's position, experiment/object_progress.yaml) are two more rows. Configurations are interleaved over ``--repeats`` rounds and each keeps its best.
+Target: at most 5% overhead for the mean-path, retrieval and both progress rewards. The last line is one JSON object.
 """
 from __future__ import annotations
 
@@ -83,6 +83,9 @@ def main() -> None:
         "sequence model (H=4)": (sequence_model, {}),
         "progress (10 neighbours)": (Retrieval(demos, num_neighbours=10),
                                      {"distance": "progress", "mode": "potential", "coef": 300.0, "gamma": 1.0}),
+        "object progress (dims 4-6)": (Retrieval(demos, num_neighbours=10),
+                                       {"distance": "progress", "mode": "potential", "coef": 300.0, "gamma": 1.0,
+                                        "dims": [4, 5, 6]}),
     }
     rows = [("no transform", None, "none")]
     rows += [(name, reward, placement) for name, reward in rewards.items() for placement in PLACEMENTS]
@@ -110,7 +113,8 @@ def main() -> None:
         summary[f"own_share_{short}"] = round(best[name, "per batch"][1] / base, 4)
         summary[f"overhead_{short}_per_step"] = round(best[name, "per step"][0] / base - 1, 4)
     summary["target_le_5pct_mean_path_retrieval_progress"] = max(
-        summary["overhead_mean_path"], summary["overhead_retrieval"], summary["overhead_progress"]) <= 0.05
+        summary["overhead_mean_path"], summary["overhead_retrieval"], summary["overhead_progress"],
+        summary["overhead_object_progress"]) <= 0.05
     print(json.dumps(summary))
 
 

@@ -1,11 +1,13 @@
 """PreferenceReward against pytorch/rl's transform checklist, with hand-set models."""
+import functools
+
 import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.data import LazyTensorStorage, ReplayBuffer
-from torchrl.envs import Compose, SerialEnv, TransformedEnv
+from torchrl.envs import Compose, ParallelEnv, SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from pipeline.envs import make_batched_env, make_env
@@ -85,6 +87,47 @@ def test_on_top_of_batched_env_and_in_compose():
 def test_on_top_of_serial_env():
     env = TransformedEnv(SerialEnv(2, lambda: make_env("reach-v3")), PreferenceReward(HandSet()))
     check_env_specs(env)
+
+
+def _reach_under(model):
+    return TransformedEnv(make_env("reach-v3"), PreferenceReward(model))
+
+
+def test_inside_serial_env_workers_share_the_model_and_its_updates():
+    model = HandSet()
+    env = SerialEnv(2, functools.partial(_reach_under, model))  # its workers are built in this process
+    td = env.rollout(2, fixed_actions(None))
+    torch.testing.assert_close(td["next", "reward"], 2 * td["observation"][..., :1] + 0.3)
+    with torch.no_grad():
+        model.weight.fill_(10.0)
+    nxt = env.step(fixed_actions(None)(step_mdp(td[:, -1])))
+    torch.testing.assert_close(nxt["next", "reward"], 10 * nxt["observation"][:, :1] + 0.3)
+
+
+def test_inside_parallel_env_workers_each_hold_a_copy_that_updates_do_not_reach():
+    """Why rewardpipe puts the learned reward on top of the batched env: a worker's model is a frozen copy."""
+    model = HandSet()
+    env = ParallelEnv(2, functools.partial(_reach_under, model))
+    try:
+        td = env.rollout(2, fixed_actions(None))
+        torch.testing.assert_close(td["next", "reward"], 2 * td["observation"][..., :1] + 0.3)
+        with torch.no_grad():
+            model.weight.fill_(10.0)
+        nxt = env.step(fixed_actions(None)(step_mdp(td[:, -1])))
+        torch.testing.assert_close(nxt["next", "reward"], 2 * nxt["observation"][:, :1] + 0.3)  # still the old weight
+    finally:
+        env.close()
+
+
+def test_with_no_env_inside_compose_and_nn_sequential():
+    obs, action = torch.randn(5, 39), torch.randn(5, 4)
+    td = TensorDict({"observation": obs, "action": action, ("next", "reward"): torch.zeros(5, 1)}, [5])
+    critic = TensorDictModule(lambda o, a: o[..., :1] - a[..., :1], in_keys=["observation", "action"],
+                              out_keys=["state_action_value"])
+    for module in (Compose(PreferenceReward(HandSet())), nn.Sequential(PreferenceReward(HandSet()), critic)):
+        out = module(td.clone())
+        torch.testing.assert_close(out["next", "reward"], 2 * obs[:, :1] + action[:, :1])
+    torch.testing.assert_close(out["state_action_value"], obs[:, :1] - action[:, :1])
 
 
 def test_replay_buffer_transform_relabels_samples():

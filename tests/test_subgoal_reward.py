@@ -1,11 +1,14 @@
 """SubgoalReward against pytorch/rl's transform checklist, with exact values on hand-made states."""
+import functools
 import math
 
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.data import Composite, LazyTensorStorage, SliceSampler, TensorDictReplayBuffer, Unbounded
-from torchrl.envs import Compose, EnvBase, StepCounter, TransformedEnv
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.envs import Compose, EnvBase, ParallelEnv, SerialEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from pipeline.envs import make_batched_env, make_env
@@ -287,6 +290,29 @@ def test_partial_reset_refills_only_the_reset_env():
     torch.testing.assert_close(kept_history, torch.tensor([[1.0, 0.0, 0.0], [1.0, 0.0, 1.0]]))
 
 
+def _line_env_with_mse_reward(batch_size=()):
+    """A worker's env: LineEnv under its own SubgoalReward (the current state as subgoal, plain MSE)."""
+    return line_env(SubgoalReward(ShiftPlanner(STAY), distance="mse", normalize=False), batch_size)
+
+
+@pytest.mark.parametrize("batched", [SerialEnv, ParallelEnv])
+def test_inside_serial_and_parallel_env_workers(batched):
+    """Each worker steps its own copy: a fixed planner gives the same rewards there as on top."""
+    env = batched(2, functools.partial(_line_env_with_mse_reward))
+    on_top = _line_env_with_mse_reward(batch_size=(2,))
+    try:
+        check_env_specs(env)
+        for target in (env, on_top):
+            td = target.reset()
+            td["action"] = torch.full((2, 3), 0.5)
+            out = target.step(td)
+            # s' - s = a = 0.5 on 3 dims: MSE to the subgoal s is 0.25, added to the env's reward of 1
+            torch.testing.assert_close(out["next", "subgoal_similarity"], torch.full((2, 1), -0.25))
+            torch.testing.assert_close(out["next", "reward"], torch.full((2, 1), 0.75))
+    finally:
+        env.close()
+
+
 # ---- offline: forward on trajectories ----
 
 
@@ -314,6 +340,23 @@ def test_forward_relabels_a_hand_built_trajectory():
     torch.testing.assert_close(out["next", "env_reward"], torch.full((1, 3, 1), 7.0))
     # relabelling again starts from env_reward, not from the already shaped reward
     torch.testing.assert_close(transform(out.clone())["next", "reward"], out["next", "reward"])
+
+
+def test_with_no_env_inside_compose_and_nn_sequential():
+    """Called on a hand-built trajectory with no parent env, alone, in Compose, and before a critic in nn.Sequential."""
+    trajectory = TensorDict({"observation": torch.tensor([[[1.0, 0.0, 0.0], [1.0, 1.0, 0.0]]]),
+                             "next": {"observation": torch.tensor([[[1.0, 1.0, 0.0], [1.0, 1.0, 2.0]]]),
+                                      "reward": torch.ones(1, 2, 1), "done": torch.zeros(1, 2, 1, dtype=torch.bool)}},
+                            batch_size=[1, 2])
+    critic = TensorDictModule(lambda obs: obs.sum(-1, keepdim=True), in_keys=["observation"], out_keys=["state_value"])
+
+    def make():
+        return SubgoalReward(ShiftPlanner(STAY), distance="mse", normalize=False)
+
+    for module in (make(), Compose(make()), nn.Sequential(make(), critic)):
+        out = module(trajectory.clone())
+        torch.testing.assert_close(out["next", "reward"], 1.0 + torch.tensor([-1 / 3, -4 / 3]).reshape(1, 2, 1))
+    torch.testing.assert_close(out["state_value"], torch.tensor([[[1.0], [2.0]]]))
 
 
 @pytest.mark.parametrize("kind", ["subgoals", "progress"])
