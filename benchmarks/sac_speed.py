@@ -65,7 +65,7 @@ def collectors_side_by_side(cfg, pref_cfg, frames: int, clock=time.perf_counter)
         env = make_sac_env(cfg, cfg.env.num_envs, cfg.seed)
         relabel = None
         if placement != "env reward":
-            relabel = make_reward_postproc(pref_cfg.reward, env, task=pref_cfg.env.task, seed=pref_cfg.seed)
+            relabel = make_reward_postproc(pref_cfg.reward, env, tasks=pref_cfg.env.run_tasks, seed=pref_cfg.seed)
         if placement == "on the env":
             env.append_transform(relabel.transform)
         actor = make_sac_actor(39, env.action_spec_unbatched, cfg.model.hidden_sizes, cfg.model.activation)

@@ -72,7 +72,7 @@ def _run_train(cfg) -> None:
     trainer = (train_sac if sac else train_ppo)(cfg)
     frames, total = trainer.collected_frames, cfg.collector.total_frames
     state = "trained" if frames >= total else "stopped (the same command resumes)"
-    tasks = ", ".join(getattr(cfg.env, "tasks", None) or [cfg.env.task])
+    tasks = ", ".join(cfg.env.run_tasks)
     print(f"{'SAC' if sac else 'PPO'} on {tasks}: {state} at {frames} of {total} frames; "
           f"logs, checkpoints, config in {cfg.run_dir}")
 

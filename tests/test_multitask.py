@@ -97,9 +97,9 @@ def test_rewards_come_from_each_rows_task_planner(ppo_env):
 
 def test_one_planner_across_tasks_when_the_demo_tasks_are_given(fake_demos, tmp_path):
     shared = small_config(tmp_path / "run", *MULTITASK, "reward.planner.demo_tasks=[door-open-v3]")
-    planners = make_reward_transform(shared.reward, task=TWO, seed=0).planner.planners
+    planners = make_reward_transform(shared.reward, tasks=TWO, seed=0).planner.planners
     assert planners[0] is planners[1] and torch.equal(planners[0].demos, fake_demonstrations("", "door-open-v3", 10, 0))
-    per_task = make_reward_transform(small_config(tmp_path / "run", *MULTITASK).reward, task=TWO, seed=0).planner.planners
+    per_task = make_reward_transform(small_config(tmp_path / "run", *MULTITASK).reward, tasks=TWO, seed=0).planner.planners
     assert per_task[0] is not per_task[1] and not torch.equal(per_task[0].demos, per_task[1].demos)
 
 
@@ -154,3 +154,15 @@ def test_demos_400_experiment_searches_a_time_window(fake_demos, tmp_path):
     planner = make_planner(cfg.reward.planner, cfg.env.task)
     assert isinstance(planner, MeanPath) and planner.num_demos == 400
     assert planner.time_window == 50 and planner.uses_step
+
+
+def test_one_task_in_env_tasks_is_a_single_task_run_without_a_one_hot(tmp_path):
+    """Tasks are always a tuple in the schema: one task is a 1-tuple, and the one-hot id comes only with several."""
+    single, listed = (small_config(tmp_path / name, *overrides) for name, overrides in
+                      (("single", ["env.task=reach-v3"]), ("listed", ["env.tasks=[reach-v3]"])))
+    assert single.env.run_tasks == listed.env.run_tasks == ("reach-v3",)
+    assert small_config(tmp_path / "two", *MULTITASK).env.run_tasks == tuple(TWO)
+    for cfg in (single, listed):
+        env = make_ppo_env(cfg, num_envs=2, seed=0)
+        assert env.batch_size == torch.Size([2]) and env.observation_spec["observation"].shape == (2, OBS_DIM)
+        env.close()

@@ -27,6 +27,12 @@ class EnvConfig:
     num_workers: int = MISSING
     max_episode_steps: int = MISSING
 
+    @property
+    def run_tasks(self) -> tuple[str, ...]:
+        """The tasks the run steps: ``(task,)``, or a multi-task run's ``tasks`` (PPO's section)."""
+        tasks = getattr(self, "tasks", None)
+        return (self.task,) if tasks is None else tuple(tasks)
+
     def check(self, eval_episodes: int) -> None:
         check_task(self.task)
         at_least("env.num_envs", self.num_envs, 1)

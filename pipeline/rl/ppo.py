@@ -69,7 +69,7 @@ from pipeline.rl.rewards import make_reward_postproc
 from pipeline.runs import check_run_dir, resume, write_run_config
 from transforms import ReturnScaling, TaskOneHot
 
-__all__ = ["envs_and_batch_bytes", "memory_bytes", "run_tasks", "make_ppo_env", "make_ppo_reward", "estimate_advantages", "loss_inputs", "make_ppo_trainer", "train_ppo"]
+__all__ = ["envs_and_batch_bytes", "memory_bytes", "make_ppo_env", "make_ppo_reward", "estimate_advantages", "loss_inputs", "make_ppo_trainer", "train_ppo"]
 
 SHAPED_REWARD_KEY = ("next", "shaped_reward")  # a subgoal run's reward before return scaling
 EVAL_SEED_OFFSET = 10_000  # evaluation envs draw other goals than the training envs
@@ -94,14 +94,8 @@ def memory_bytes(cfg) -> int:
     planner = cfg.reward.planner
     demos = 0
     if cfg.reward.kind == "subgoal" and not (planner.kind == "sequence_model" and planner.path):
-        tasks = run_tasks(cfg.env)
-        demos = planner.num_demos * len(planner.demo_tasks or ([tasks] if isinstance(tasks, str) else tasks))
+        demos = planner.num_demos * len(planner.demo_tasks or cfg.env.run_tasks)
     return envs_and_batch_bytes(cfg) + dataset_bytes(demos, MAX_EPISODE_STEPS)
-
-
-def run_tasks(env_cfg) -> str | list[str]:
-    """The run's task (``env.task``), or its tasks (``env.tasks``, a multi-task run)."""
-    return env_cfg.task if env_cfg.tasks is None else list(env_cfg.tasks)
 
 
 def make_ppo_env(cfg, num_envs: int, seed: int, *, logger: Logger | None = None) -> TransformedEnv:
@@ -112,15 +106,15 @@ def make_ppo_env(cfg, num_envs: int, seed: int, *, logger: Logger | None = None)
     the networks' first layer (:class:`~pipeline.rl.models.RunningNorm`); what PPO learns
     from is :func:`make_ppo_reward` of each collected batch.
     """
-    task, steps, workers = run_tasks(cfg.env), cfg.env.max_episode_steps, cfg.env.num_workers
+    tasks, steps, workers = cfg.env.run_tasks, cfg.env.max_episode_steps, cfg.env.num_workers
     if logger is not None:
-        env = make_env(task if isinstance(task, str) else task[0], seed, max_episode_steps=steps, render_mode="rgb_array")
-        if not isinstance(task, str):
-            env.append_transform(TaskOneHot(0, len(task)))
-    elif isinstance(task, str):
-        env = make_batched_env(task, num_envs, seed, num_workers=workers, max_episode_steps=steps)
+        env = make_env(tasks[0], seed, max_episode_steps=steps, render_mode="rgb_array")
+        if len(tasks) > 1:
+            env.append_transform(TaskOneHot(0, len(tasks)))
+    elif len(tasks) == 1:
+        env = make_batched_env(tasks[0], num_envs, seed, num_workers=workers, max_episode_steps=steps)
     else:
-        env = make_multitask_env(task, num_envs, seed, num_workers=workers, max_episode_steps=steps)
+        env = make_multitask_env(tasks, num_envs, seed, num_workers=workers, max_episode_steps=steps)
     env.append_transform(ClipTransform(in_keys_inv=["action"], low=-1.0, high=1.0))  # CleanRL's ClipAction
     if logger is not None:
         env.append_transform(PixelRenderTransform())
@@ -138,7 +132,7 @@ def make_ppo_reward(cfg, env: TransformedEnv) -> tuple[Compose | None, ReturnSca
     checkpoint must hold.
     """
     parts, scaling = [], None
-    relabel = make_reward_postproc(cfg.reward, env, task=run_tasks(cfg.env), seed=cfg.seed)
+    relabel = make_reward_postproc(cfg.reward, env, tasks=cfg.env.run_tasks, seed=cfg.seed)
     if relabel is not None:
         parts.append(relabel)
         # what the agent is trained on, before scaling: EpisodeStats logs its episode sums (train/shaped_return)
@@ -262,8 +256,7 @@ def make_ppo_trainer(cfg) -> Trainer:
         ObservationStatsHook(obs_norm).register(trainer)
     if return_scaling is not None:
         trainer.register_module("return_scaling", return_scaling)  # its running return statistics
-    tasks = run_tasks(cfg.env)
-    task_names = None if isinstance(tasks, str) else tasks
+    task_names = cfg.env.run_tasks if len(cfg.env.run_tasks) > 1 else None
     shaped_key = SHAPED_REWARD_KEY if cfg.reward.kind != "env" else None
     EpisodeStats(task_names=task_names, shaped_key=shaped_key).register(trainer)
     OptimizationStats().register(trainer)

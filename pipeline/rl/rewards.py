@@ -21,15 +21,15 @@ from transforms import BatchRelabel, RewardRelabel
 __all__ = ["REWARD_KINDS", "check_reward_kind", "make_reward_transform", "make_reward_postproc"]
 
 
-def _env_reward(cfg: Any, *, task: str, seed: int) -> None:
+def _env_reward(cfg: Any, *, tasks: tuple[str, ...], seed: int) -> None:
     """``kind: env``: the environment's own reward, unchanged (vanilla PPO)."""
     return None
 
 
-def _subgoal_reward(cfg: Any, *, task: str | Sequence[str], seed: int) -> RewardRelabel:
+def _subgoal_reward(cfg: Any, *, tasks: tuple[str, ...], seed: int) -> RewardRelabel:
     """``kind: subgoal``: the env's reward plus SubgoalReward from an expert path planner (report 000).
 
-    For a multi-task run (``task`` a list) one planner per task, chosen per row by its one-hot
+    For a multi-task run (several ``tasks``) one planner per task, chosen per row by its one-hot
     id (:class:`~pipeline.planners.multi_task.PerTaskPlanner`); planners that do not depend on the
     task (``demo_tasks`` set, or a saved sequence model) are built once and serve every task.
     ``dims: null`` then compares the task's own dims, not the id.
@@ -40,13 +40,13 @@ def _subgoal_reward(cfg: Any, *, task: str | Sequence[str], seed: int) -> Reward
     from transforms import SubgoalReward
 
     sub, dims = cfg.subgoal, None if cfg.subgoal.dims is None else list(cfg.subgoal.dims)
-    if isinstance(task, str):
-        planner = make_planner(cfg.planner, task)
+    if len(tasks) == 1:
+        planner = make_planner(cfg.planner, tasks[0])
     else:
         if cfg.planner.demo_tasks or (cfg.planner.kind == "sequence_model" and cfg.planner.path):
-            planner = PerTaskPlanner([make_planner(cfg.planner, task[0])] * len(task))
+            planner = PerTaskPlanner([make_planner(cfg.planner, tasks[0])] * len(tasks))
         else:
-            planner = PerTaskPlanner([make_planner(cfg.planner, one) for one in task])
+            planner = PerTaskPlanner([make_planner(cfg.planner, task) for task in tasks])
         dims = list(range(OBS_DIM)) if dims is None else dims
     return SubgoalReward(
         planner,
@@ -63,7 +63,7 @@ def _subgoal_reward(cfg: Any, *, task: str | Sequence[str], seed: int) -> Reward
     )
 
 
-def _preference_reward(cfg: Any, *, task: str, seed: int) -> RewardRelabel:
+def _preference_reward(cfg: Any, *, tasks: tuple[str, ...], seed: int) -> RewardRelabel:
     """``kind: preference``: PreferenceReward over a saved reward ensemble, or a fresh one (report 003; SAC's section)."""
     from pipeline.rewards.model import RewardEnsemble
     from transforms import PreferenceReward
@@ -78,7 +78,7 @@ def _preference_reward(cfg: Any, *, task: str, seed: int) -> RewardRelabel:
     return PreferenceReward(model, scale=pref.scale, loc=pref.loc)
 
 
-#: reward kind -> builder ``(reward_cfg, *, task, seed) -> RewardRelabel | None``.
+#: reward kind -> builder ``(reward_cfg, *, tasks, seed) -> RewardRelabel | None``.
 _BUILDERS: dict[str, Callable[..., RewardRelabel | None]] = {
     "env": _env_reward, "subgoal": _subgoal_reward, "preference": _preference_reward,
 }
@@ -101,26 +101,26 @@ def check_reward_kind(kind: str) -> str:
     return kind
 
 
-def make_reward_transform(cfg: Any, *, task: str | Sequence[str], seed: int) -> RewardRelabel | None:
+def make_reward_transform(cfg: Any, *, tasks: Sequence[str], seed: int) -> RewardRelabel | None:
     """The transform that replaces ``("next", "reward")`` for training, or ``None`` to keep the env's.
 
     Args:
         cfg: the ``reward`` section of the config; ``cfg.kind`` picks the builder.
-        task (str or sequence of str): the Meta-World task the env runs, or the tasks of a
-            multi-task env (:func:`~pipeline.envs.make_multitask_env`, rows told apart by their one-hot id).
+        tasks (sequence of str): the Meta-World tasks the env runs: one, or those of a multi-task
+            env (:func:`~pipeline.envs.make_multitask_env`, rows told apart by their one-hot id).
         seed (int): the run's seed.
     """
-    return _BUILDERS[check_reward_kind(cfg.kind)](cfg, task=task, seed=seed)
+    return _BUILDERS[check_reward_kind(cfg.kind)](cfg, tasks=tuple(tasks), seed=seed)
 
 
-def make_reward_postproc(cfg: Any, env: EnvBase, *, task: str | Sequence[str], seed: int) -> BatchRelabel | None:
+def make_reward_postproc(cfg: Any, env: EnvBase, *, tasks: Sequence[str], seed: int) -> BatchRelabel | None:
     """The Collector's ``postproc`` for a ``reward`` section: its transform on each batch (``None``: the env's reward).
 
     The transform relabels ``env``'s batches without being attached to it, so the check that
     attaching runs (:meth:`~transforms.RewardRelabel.check_env`) runs here, before training.
     Arguments as :func:`make_reward_transform`'s.
     """
-    reward = make_reward_transform(cfg, task=task, seed=seed)
+    reward = make_reward_transform(cfg, tasks=tasks, seed=seed)
     if reward is None:
         return None
     reward.check_env(env)

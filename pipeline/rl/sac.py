@@ -178,7 +178,7 @@ def make_sac_trainer(cfg) -> Trainer:
 
     # ---- env, and the learned reward (if any) that relabels each collected batch
     env = make_sac_env(cfg, learner_envs(cfg), cfg.seed)
-    relabel = make_reward_postproc(cfg.reward, env, task=cfg.env.task, seed=cfg.seed)  # its transform also relabels the buffer
+    relabel = make_reward_postproc(cfg.reward, env, tasks=cfg.env.run_tasks, seed=cfg.seed)  # its transform also relabels the buffer
     observation_dim = env.observation_spec["observation"].shape[-1]
     action_spec = env.action_spec_unbatched
 
