@@ -30,8 +30,10 @@ prior_reward_scale: 1.5   # reweighted: factor on the prior episodes' rewards be
 prior_sampling_weight: 1  # each prior episode drawn this many times as often as an adaptation episode (the report's future work)
 
 # --- adaptation and scoring ---
-steps: 75                 # full-batch SGD steps of adapt() (the report: 75 epochs of plain SGD)
-lr: 0.01                  # SGD step size (pretrain's inner_lr)
+steps: 75                 # full-batch steps of adapt() (the report: 75 epochs of plain SGD)
+lr: 0.01                  # step size (SGD: pretrain's inner_lr)
+optimizer: sgd            # sgd (the report's adaptation) | adam (full-batch Adam: a strong recipe for init=scratch)
+weight_decay: 0.0         # L2 coefficient on the weights during adaptation
 num_heldout_pairs: 500    # oracle-labelled pairs of the held-out episodes, scored before and after
 seed: 0                   # seeds the split, the pool, the teacher's draws, the prior pairs, the uniform choice, scratch weights
 out: runs/adapt/${task}/${method}-K${num_queries}-${prior}-seed${seed}   # adapted ensemble, query tables, result.json

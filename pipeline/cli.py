@@ -112,7 +112,8 @@ def _run_adapt(cfg) -> None:
 
     result = adapt_reward_model(cfg).result
     print(f"adapted {cfg.init} to {cfg.task} on {result['num_queries']} {cfg.method} queries and "
-          f"{result['num_prior_pairs']} prior pairs ({cfg.prior}) for {cfg.steps} SGD steps: held-out accuracy "
+          f"{result['num_prior_pairs']} prior pairs ({cfg.prior}) for {cfg.steps} {'Adam' if cfg.optimizer == 'adam' else 'SGD'} "
+          f"steps: held-out accuracy "
           f"{result['pre_adaptation/accuracy']:.3f} before, {result['post_adaptation/accuracy']:.3f} after; "
           f"ensemble, queries and result.json in {cfg.out}")
 

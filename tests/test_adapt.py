@@ -163,6 +163,8 @@ def test_a_pretrained_checkpoint_is_adapted(dataset_root, tmp_path):
         ("num_queries=31", "num_queries=31 exceeds the num_candidates=30 candidate pairs"),
         ("task=lever-pull-v3", "preference set {root} has no valid task 'lever-pull-v3'; its valid tasks: drawer-open-v3"),
         ("prior=doubled", "prior must be one of none, mixed, reweighted, got 'doubled'"),
+        ("optimizer=lbfgs", "optimizer must be one of sgd, adam, got 'lbfgs'"),
+        ("weight_decay=-0.1", "weight_decay must be >= 0, got -0.1"),
         ("init=missing.safetensors", "missing.safetensors is not a readable safetensors file"),
         ("hidden_dim=16", "{ckpt} holds a checkpoint of RewardArchitecture(obs_dim=39, action_dim=4, hidden_dim=8, "
                           "num_members=3), this run asks for RewardArchitecture(obs_dim=39, action_dim=4, hidden_dim=16"),
@@ -189,6 +191,11 @@ def test_adapt_command(dataset_root, tmp_path, monkeypatch, capsys):
     assert main(args) == 0
     assert "on 6 disagreement queries and 4 prior pairs (reweighted) for 3 SGD steps: held-out accuracy" in capsys.readouterr().out
     assert json.loads((out / "result.json").read_text())["prior"] == "reweighted"
+    # the strong from-scratch recipe: Adam steps, recorded in result.json (plot-adapt labels the run scratch-adam)
+    assert main([*args[:-2], "steps=30", "lr=0.003", "optimizer=adam", "weight_decay=0.0001", f"out={out}-adam"]) == 0
+    assert "for 30 Adam steps" in capsys.readouterr().out
+    adam = json.loads((tmp_path / "cli-adam" / "result.json").read_text())
+    assert (adam["optimizer"], adam["weight_decay"], adam["steps"]) == ("adam", 0.0001, 30)
 
 
 @pytest.mark.parametrize("prior, split", [("none", "valid"), ("mixed", "valid_prior")])

@@ -8,7 +8,7 @@ from tensordict import TensorDict
 from torch import nn
 from torch.func import functional_call
 
-from pipeline.meta import META_ALGORITHMS, MetaLearner, adapt
+from pipeline.meta import ADAPT_OPTIMIZERS, META_ALGORITHMS, MetaLearner, adapt
 from pipeline.rewards import BradleyTerryLoss, RewardEnsemble, RewardModel, evaluate_reward_model
 
 
@@ -239,6 +239,30 @@ def test_adapt_leaves_the_meta_init_and_lowers_the_support_loss():
     per_parameter = adapt(model, pairs, steps=5, lr=[torch.full_like(p, 0.05) for p in model.parameters()])
     for name, value in adapted.state_dict().items():
         torch.testing.assert_close(per_parameter.state_dict()[name], value)
+
+
+def test_adam_adaptation_and_weight_decay():
+    model = RewardEnsemble(hidden_dim=8, num_members=2, seed=6)
+    pairs = make_pairs(17, num_pairs=16, dtype=torch.float32)
+    start = evaluate_reward_model(model, pairs)["loss_preference"]
+    adam = adapt(model, pairs, steps=50, lr=0.01, optimizer="adam")
+    assert evaluate_reward_model(adam, pairs)["loss_preference"] < start - 0.1
+    # Adam's first step moves every parameter with a gradient by about lr, whatever the gradient's size
+    one_step = adapt(model, pairs, steps=1, lr=0.01, optimizer="adam")
+    moved = torch.cat([(a - b).detach().abs().flatten() for a, b in zip(one_step.parameters(), model.parameters())])
+    assert moved.max().item() == pytest.approx(0.01, rel=1e-3)
+
+    def norm(module):
+        return torch.cat([p.flatten() for p in module.parameters()]).norm()
+
+    for optimizer in ADAPT_OPTIMIZERS:  # decay pulls the weights towards 0
+        plain = adapt(model, pairs, steps=10, lr=0.01, optimizer=optimizer)
+        decayed = adapt(model, pairs, steps=10, lr=0.01, optimizer=optimizer, weight_decay=1.0)
+        assert norm(decayed) < norm(plain) - 1e-3, optimizer
+    for kwargs, message in (({"optimizer": "rmsprop"}, "optimizer must be one of sgd, adam, got 'rmsprop'"),
+                            ({"weight_decay": -1.0}, "weight_decay must be >= 0, got -1.0")):
+        with pytest.raises(ValueError, match=message):
+            adapt(model, pairs, steps=1, lr=0.01, **kwargs)
 
 
 @pytest.mark.parametrize("algorithm", META_ALGORITHMS)

@@ -171,9 +171,12 @@ class AdaptConfig(RewardModelJob):
     num_heldout_pairs: int = MISSING
     steps: int = MISSING
     lr: float = MISSING
+    optimizer: str = "sgd"  # defaults: configs of runs from before these keys compose
+    weight_decay: float = 0.0
     labels: Optional[str] = None
 
     def __post_init__(self):
+        from pipeline.meta.algorithms import ADAPT_OPTIMIZERS
         from pipeline.preferences.query_selection import QUERY_METHODS
 
         check_task(self.task)
@@ -185,6 +188,8 @@ class AdaptConfig(RewardModelJob):
                              f"pairs it is chosen from; ask for more num_candidates")
         positive("lr", self.lr)
         positive("prior_reward_scale", self.prior_reward_scale)
+        one_of("optimizer", self.optimizer, ADAPT_OPTIMIZERS)
+        at_least("weight_decay", self.weight_decay, 0)
 
     def preflight(self) -> None:
         """The answers file, the task's data (and prior data), complete, and an init of the asked architecture."""

@@ -5,8 +5,8 @@ pretrain`` or ``train-reward``, or ``init: scratch``), the task's ``valid`` epis
 into adaptation and held-out episodes, a pool of ``num_candidates`` teacher-labelled pairs of
 the adaptation episodes, the ``num_queries`` of them chosen by
 :func:`~pipeline.preferences.query_selection.select_queries`, the optional prior-policy pairs, then
-:func:`~pipeline.meta.adapt` (``steps`` full-batch SGD steps at ``lr``, the report's plain SGD
-for a fixed number of epochs) and the held-out scores before and after. Files in ``out``::
+:func:`~pipeline.meta.adapt` (``steps`` full-batch steps at ``lr``: the report's plain SGD for a
+fixed number of epochs, or ``optimizer: adam``, the strong recipe for fresh weights) and the held-out scores before and after. Files in ``out``::
 
     reward_ensemble.safetensors   the adapted ensemble (RewardEnsemble.save)
     queries_adapt.safetensors     the K chosen queries with the teacher's labels (QueryTable); with
@@ -148,11 +148,12 @@ def adapt_reward_model(cfg: AdaptConfig) -> AdaptRun:
         adapt_pairs = torch.cat([adapt_pairs, gather_segments(prior_episodes, prior_queries.rows, k).to(device)])
 
     # --- adaptation, held-out scores before and after ---
-    adapted = adapt(model, adapt_pairs, cfg.steps, cfg.lr)
+    adapted = adapt(model, adapt_pairs, cfg.steps, cfg.lr, cfg.optimizer, cfg.weight_decay)
     result = {
         "task": cfg.task, "init": cfg.init, "method": cfg.method, "num_queries": cfg.num_queries, "prior": cfg.prior,
         "num_prior_pairs": 0 if prior_queries is None else len(prior_queries), "num_adapt_pairs": len(adapt_pairs),
-        "steps": cfg.steps, "lr": cfg.lr, "seed": cfg.seed, "labels": cfg.labels,
+        "steps": cfg.steps, "lr": cfg.lr, "optimizer": cfg.optimizer, "weight_decay": cfg.weight_decay, "seed": cfg.seed,
+        "labels": cfg.labels,
         **{f"pre_adaptation/{name}": value for name, value in _metrics(model, heldout_pairs).items()},
         **{f"post_adaptation/{name}": value for name, value in _metrics(adapted, heldout_pairs).items()},
     }

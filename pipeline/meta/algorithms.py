@@ -36,7 +36,7 @@ from torch import nn
 
 from pipeline.rewards.bradley_terry import BradleyTerryLoss
 
-__all__ = ["META_ALGORITHMS", "MetaLearner", "adapt", "meta_batch"]
+__all__ = ["META_ALGORITHMS", "ADAPT_OPTIMIZERS", "MetaLearner", "adapt", "meta_batch"]
 
 META_ALGORITHMS = ("maml", "fomaml", "reptile", "iterated_maml")
 _SECOND_ORDER = ("maml", "iterated_maml")
@@ -233,24 +233,37 @@ def meta_batch(task_batches: Sequence[tuple[TensorDictBase, TensorDictBase]]) ->
                        "query": torch.stack([query for _, query in task_batches])}, batch_size=[])
 
 
+ADAPT_OPTIMIZERS = ("sgd", "adam")
+
+
 def adapt(
     reward_model: nn.Module,
     pairs: TensorDictBase,
     steps: int,
     lr: float | Sequence[torch.Tensor],
+    optimizer: str = "sgd",
+    weight_decay: float = 0.0,
 ) -> nn.Module:
-    """A copy of ``reward_model`` after ``steps`` full-batch SGD steps on ``pairs``: the report's adaptation.
+    """A copy of ``reward_model`` after ``steps`` full-batch steps on ``pairs``: the report's adaptation.
 
-    ``psi <- psi - lr * grad L_pref(psi, D_new)``, repeated; the meta-init is not touched.
+    ``psi <- psi - lr * grad L_pref(psi, D_new)``, repeated (``sgd``, the report's); the meta-init
+    is not touched. ``adam`` takes Adam steps instead: the recipe a user would train fresh
+    weights with, so that a from-scratch baseline is not held back by plain SGD.
 
     Args:
         reward_model (nn.Module): the meta-learned reward model.
         pairs (TensorDictBase): the new task's labelled pairs, the keys
             :class:`~pipeline.rewards.bradley_terry.BradleyTerryLoss` reads.
-        steps (int): SGD steps, ``>= 1``.
-        lr (float or sequence of Tensors): one step size, or one tensor per parameter (a
-            :class:`MetaLearner`'s learned ``inner_lrs``).
+        steps (int): steps, ``>= 1``.
+        lr (float or sequence of Tensors): one step size, or (``sgd`` only) one tensor per
+            parameter (a :class:`MetaLearner`'s learned ``inner_lrs``).
+        optimizer (str): one of :data:`ADAPT_OPTIMIZERS`.
+        weight_decay (float): L2 coefficient on the weights, ``>= 0``.
     """
+    if optimizer not in ADAPT_OPTIMIZERS:
+        raise ValueError(f"optimizer must be one of {', '.join(ADAPT_OPTIMIZERS)}, got {optimizer!r}")
+    if not weight_decay >= 0:
+        raise ValueError(f"weight_decay must be >= 0, got {weight_decay}")
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"steps must be an int >= 1, got {steps!r}")
     if len(pairs) == 0:
@@ -263,9 +276,18 @@ def adapt(
     if isinstance(lr, (int, float)) and not lr > 0:
         raise ValueError(f"lr must be > 0, got {lr}")
     loss_fn = BradleyTerryLoss(adapted)
+    if optimizer == "adam":
+        if not isinstance(lr, (int, float)):
+            raise ValueError("optimizer adam takes one lr, not per-parameter step sizes")
+        adam = torch.optim.Adam(params, lr=lr, weight_decay=weight_decay)
+        for _ in range(steps):
+            adam.zero_grad()
+            loss_fn(pairs)["loss_preference"].backward()
+            adam.step()
+        return adapted
     for _ in range(steps):
         grads = torch.autograd.grad(loss_fn(pairs)["loss_preference"], params)
         with torch.no_grad():
             for p, grad, step in zip(params, grads, lrs):
-                p.sub_(step * grad)
+                p.sub_(step * (grad + weight_decay * p) if weight_decay else step * grad)
     return adapted

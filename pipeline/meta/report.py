@@ -53,16 +53,18 @@ class AdaptPoint:
     seeds: int
 
 
-def init_label(init: str) -> str:
-    """``scratch``, the pretrain run's ``algorithm`` (its ``settings.json`` beside the checkpoint), or the checkpoint's folder."""
+def init_label(init: str, optimizer: str = "sgd") -> str:
+    """``scratch``, the pretrain run's ``algorithm`` (its ``settings.json`` beside the checkpoint), or the checkpoint's
+    folder; ``-adam`` appended when the run adapted with Adam (``scratch-adam``: the strong from-scratch baseline)."""
+    suffix = "" if optimizer == "sgd" else f"-{optimizer}"
     if init == "scratch":
-        return init
+        return init + suffix
     settings = Path(init).parent / "settings.json"
     if settings.exists():
         algorithm = json.loads(settings.read_text()).get("algorithm")
         if algorithm:
-            return algorithm
-    return Path(init).parent.name
+            return algorithm + suffix
+    return Path(init).parent.name + suffix
 
 
 def load_adapt_results(runs_glob: str, metric: str) -> list[dict]:
@@ -85,7 +87,7 @@ def load_adapt_results(runs_glob: str, metric: str) -> list[dict]:
         if missing:
             raise ValueError(f"{path} has no {', '.join(missing)}; known metrics: "
                              f"{', '.join(key for key in result if key.startswith(('pre_', 'post_')))}")
-        results.append({**result, "init_label": init_label(result["init"]), "path": str(path.parent)})
+        results.append({**result, "init_label": init_label(result["init"], result.get("optimizer", "sgd")), "path": str(path.parent)})
     return results
 
 
