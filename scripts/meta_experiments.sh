@@ -38,5 +38,13 @@ for init in scratch maml reptile iterated_maml; do
       hydra.sweep.dir=$OUT/adapt-multirun/$init hydra/launcher=$LAUNCHER $LAUNCHER_ARGS
 done
 
+# 2b. the strong from-scratch baseline: fresh weights trained with full-batch Adam (plot-adapt: scratch-adam).
+#     Its recipe is to be chosen on held-out goals of the train tasks; these defaults (Adam 1e-3, 300 steps,
+#     weight decay 1e-4) are a common fresh-weights recipe, not yet selected on anything.
+STRONG="optimizer=adam steps=${STRONG_STEPS:-300} lr=${STRONG_LR:-0.001} weight_decay=${STRONG_WD:-0.0001}"
+$RP adapt -m dataset_root=$SET init=scratch $STRONG task=$TASKS num_queries=10,25,50,100 prior=none,reweighted \
+    seed=0,1,2 "out=$OUT/adapt/\${task}/scratch-adam/\${method}-K\${num_queries}-\${prior}-seed\${seed}" \
+    hydra.sweep.dir=$OUT/adapt-multirun/scratch-adam hydra/launcher=$LAUNCHER $LAUNCHER_ARGS
+
 # 3. Figures 3-8: <task>_<prior>_<method>.png/.pdf, table.csv, queries_saved.csv
 $RP plot-adapt "runs_glob=$OUT/adapt/**" out=$OUT/figures
