@@ -64,7 +64,7 @@ class PlainSAC:
     """The networks, their three Adam optimisers and CleanRL's update, on plain tensors."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], lr: float, alpha_init: float, gamma: float, tau: float,
-                 alpha_loss: str = "cleanrl"):
+                 alpha_loss: str = "cleanrl", update_order: str = "sequential"):
         self.actor = Actor(obs_dim, act_dim, hidden)
         self.q1, self.q2 = mlp([obs_dim + act_dim, *hidden, 1]), mlp([obs_dim + act_dim, *hidden, 1])
         self.q1_target, self.q2_target = mlp([obs_dim + act_dim, *hidden, 1]), mlp([obs_dim + act_dim, *hidden, 1])
@@ -72,6 +72,7 @@ class PlainSAC:
         self.q2_target.load_state_dict(self.q2.state_dict())
         self.log_alpha = torch.tensor([np.log(alpha_init)], dtype=torch.float32, requires_grad=True)
         self.target_entropy, self.gamma, self.tau, self.alpha_loss = -float(act_dim), gamma, tau, alpha_loss
+        self.update_order = update_order
         self.q_optim = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=lr)
         self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=lr)
         self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=lr)
@@ -85,14 +86,22 @@ class PlainSAC:
             target = r + self.gamma * (torch.min(self.q1_target(oa2), self.q2_target(oa2)) - alpha * logp2)
         oa = torch.cat([o, a], -1)
         q_loss = (self.q1(oa) - target).pow(2).mean() + (self.q2(oa) - target).pow(2).mean()
+        if self.update_order == "joint":  # rewardpipe's: the actor moves against the critics as they were before this update
+            actor_params = list(self.actor.parameters())
+            pi, logp = self.actor(o)
+            opi = torch.cat([o, pi], -1)
+            actor_grads = torch.autograd.grad((alpha * logp - torch.min(self.q1(opi), self.q2(opi))).mean(), actor_params)
         self.q_optim.zero_grad()
         q_loss.backward()
         self.q_optim.step()
-        pi, logp = self.actor(o)
-        opi = torch.cat([o, pi], -1)
-        actor_loss = (alpha * logp - torch.min(self.q1(opi), self.q2(opi))).mean()
-        self.actor_optim.zero_grad()
-        actor_loss.backward()
+        if self.update_order == "joint":
+            for param, grad in zip(actor_params, actor_grads):
+                param.grad = grad
+        else:  # CleanRL's: the actor moves against the critics just updated
+            pi, logp = self.actor(o)
+            opi = torch.cat([o, pi], -1)
+            self.actor_optim.zero_grad()
+            (alpha * logp - torch.min(self.q1(opi), self.q2(opi))).mean().backward()
         self.actor_optim.step()
         # CleanRL's -alpha (log pi + H), or TorchRL's -log(alpha) (log pi + H): a gradient 1/alpha times larger
         scale = self.log_alpha.exp() if self.alpha_loss == "cleanrl" else self.log_alpha
@@ -155,6 +164,7 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--tau", type=float, default=0.005)                           # optim.tau
     parser.add_argument("--utd-ratio", type=float, default=0.5)                       # optim.utd_ratio
     parser.add_argument("--alpha-loss", choices=("cleanrl", "log_alpha"), default="cleanrl")  # (TorchRL: log_alpha)
+    parser.add_argument("--update-order", choices=("sequential", "joint"), default="sequential")  # (rewardpipe: joint)
     parser.add_argument("--eval-every", type=int, default=2500)                       # eval.every_frames
     parser.add_argument("--eval-episodes", type=int, default=4)                       # eval.num_episodes
     parser.add_argument("--run-dir", type=Path, required=True)
@@ -182,7 +192,8 @@ def train(args: argparse.Namespace) -> dict:
     for i, env in enumerate(eval_envs):  # row i draws its goals from seed + i, as rewardpipe's batched envs
         env.reset(seed=args.seed + EVAL_SEED_OFFSET + i)
     obs_dim, act_dim = envs[0].observation_space.shape[0], envs[0].action_space.shape[0]
-    sac = PlainSAC(obs_dim, act_dim, args.hidden, args.lr, args.alpha_init, args.gamma, args.tau, args.alpha_loss)
+    sac = PlainSAC(obs_dim, act_dim, args.hidden, args.lr, args.alpha_init, args.gamma, args.tau, args.alpha_loss,
+                   args.update_order)
     buffer = {name: torch.zeros(args.buffer_size, size) for name, size in
               (("obs", obs_dim), ("action", act_dim), ("reward", 1), ("next_obs", obs_dim))}
     stored, cursor = 0, 0
