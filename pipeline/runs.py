@@ -19,6 +19,7 @@ from __future__ import annotations
 import io
 import json
 import pickle
+import random
 from pathlib import Path
 
 import numpy as np
@@ -31,13 +32,22 @@ from torchrl.trainers import Trainer
 from pipeline.io import read_config_yaml, refuse_pickles, write_bytes_atomic, write_json_atomic
 
 __all__ = [
-    "CHECKPOINTS", "SETTINGS", "TRAINING_STATE", "RESUMABLE_KEYS", "seeded_generator", "open_run", "check_run_dir",
-    "write_run_config", "refuse_unsafe_checkpoint", "resume", "save_training_state", "load_training_state",
+    "CHECKPOINTS", "SETTINGS", "TRAINING_STATE", "RESUMABLE_KEYS", "seed_process", "seeded_generator", "open_run", "check_run_dir",
+    "write_run_config", "train_in_run_dir", "refuse_unsafe_checkpoint", "resume", "save_training_state", "load_training_state",
 ]
 
 CHECKPOINTS, SETTINGS, TRAINING_STATE = "checkpoints", "settings.json", "training_state.pt"
 RESUMABLE_KEYS = {"progress", "collector.total_frames", "collector.ray_address", "device"}  # may change when a run resumes
 ADDED_KEYS = {"collector.backend": "local", "collector.num_collectors": 1}  # newer than some run dirs: what their runs had
+
+
+def seed_process(seed: int, num_threads: int) -> None:
+    """Seed Python's, numpy's and torch's global generators and set torch's threads: a learner's first step,
+    so that the same seed gives the same networks, goals, actions and minibatches."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    torch.set_num_threads(num_threads)
 
 
 def seeded_generator(seed: int, stream: int) -> torch.Generator:
@@ -89,6 +99,20 @@ def check_run_dir(cfg) -> None:
 def write_run_config(cfg) -> None:
     """Write the resolved ``config.yaml`` once the trainer is built: a run that cannot resume leaves the old one."""
     write_bytes_atomic(Path(cfg.run_dir) / "config.yaml", OmegaConf.to_yaml(OmegaConf.structured(cfg)).encode())
+
+
+def train_in_run_dir(cfg, make_trainer) -> Trainer:
+    """Train ``make_trainer(cfg)`` in ``cfg.run_dir``, resuming the run there; returns the finished Trainer.
+
+    The run dir's settings are checked before the trainer is built and ``config.yaml`` written after;
+    SIGINT/SIGTERM stop training after the current batch with a checkpoint, so that the same call resumes it.
+    """
+    check_run_dir(cfg)
+    trainer = make_trainer(cfg)
+    write_run_config(cfg)
+    with trainer.stop_on_signal():
+        trainer.train()
+    return trainer
 
 
 def _drop_rows_after(scalars: Path, frames: int) -> None:

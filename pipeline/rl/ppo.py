@@ -35,10 +35,8 @@ from __future__ import annotations
 
 import functools
 import math
-import random
 from pathlib import Path
 
-import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -66,7 +64,7 @@ from pipeline.rl.hooks import (
 from pipeline.rl.models import RunningNorm, make_actor, make_critic
 from pipeline.rl.ppo_loss import make_ppo_loss
 from pipeline.rl.rewards import make_reward_postproc
-from pipeline.runs import check_run_dir, resume, write_run_config
+from pipeline.runs import resume, seed_process, train_in_run_dir
 from transforms import ReturnScaling, TaskOneHot
 
 __all__ = ["envs_and_batch_bytes", "memory_bytes", "make_ppo_env", "make_ppo_reward", "estimate_advantages", "loss_inputs", "make_ppo_trainer", "train_ppo"]
@@ -169,10 +167,7 @@ def make_ppo_trainer(cfg) -> Trainer:
     Resumes the run in ``cfg.run_dir`` if it has a checkpoint (:func:`~pipeline.runs.resume`).
     """
     # ---- seeding: the same seed gives the same networks, goals, actions and minibatches
-    random.seed(cfg.seed)
-    np.random.seed(cfg.seed)
-    torch.manual_seed(cfg.seed)
-    torch.set_num_threads(cfg.num_threads)
+    seed_process(cfg.seed, cfg.num_threads)
     run_dir, device = Path(cfg.run_dir), resolve_device(cfg.device)
 
     # ---- env, and the reward PPO learns from, computed once per collected batch
@@ -278,14 +273,5 @@ def make_ppo_trainer(cfg) -> Trainer:
 
 
 def train_ppo(cfg) -> Trainer:
-    """Train PPO from ``cfg`` in ``cfg.run_dir``, resuming the run there; returns the finished Trainer.
-
-    SIGINT/SIGTERM stop it after the current batch with a checkpoint, so that the same
-    call resumes it.
-    """
-    check_run_dir(cfg)
-    trainer = make_ppo_trainer(cfg)
-    write_run_config(cfg)
-    with trainer.stop_on_signal():
-        trainer.train()
-    return trainer
+    """Train PPO from ``cfg`` in ``cfg.run_dir``, resuming the run there (:func:`~pipeline.runs.train_in_run_dir`)."""
+    return train_in_run_dir(cfg, make_ppo_trainer)

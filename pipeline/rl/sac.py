@@ -36,10 +36,8 @@ feedback, the reward model and every label so far. Running the same config resum
 from __future__ import annotations
 
 import functools
-import random
 from pathlib import Path
 
-import numpy as np
 import torch
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
@@ -59,7 +57,7 @@ from pipeline.rl.models import ACTIVATIONS
 from pipeline.rl.ppo import EVAL_SEED_OFFSET, envs_and_batch_bytes
 from pipeline.rl.rewards import make_reward_postproc
 from pipeline.rl.sac_loss import LeanSACLoss
-from pipeline.runs import check_run_dir, resume, write_run_config
+from pipeline.runs import resume, seed_process, train_in_run_dir
 
 __all__ = ["records_state", "make_sac_env", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "BUFFER_KEYS", "TRANSITION_BYTES", "memory_bytes", "SafeReplayBuffer"]
 
@@ -170,10 +168,7 @@ def make_sac_loss(
 def make_sac_trainer(cfg) -> Trainer:
     """Assemble SAC for ``cfg`` (a :class:`~pipeline.config.TrainSACConfig`); resumes the run in ``cfg.run_dir``."""
     # ---- seeding: the same seed gives the same networks, goals, random frames and minibatches
-    random.seed(cfg.seed)
-    np.random.seed(cfg.seed)
-    torch.manual_seed(cfg.seed)
-    torch.set_num_threads(cfg.num_threads)
+    seed_process(cfg.seed, cfg.num_threads)
     run_dir, device = Path(cfg.run_dir), resolve_device(cfg.device)
 
     # ---- env, and the learned reward (if any) that relabels each collected batch
@@ -254,13 +249,5 @@ def make_sac_trainer(cfg) -> Trainer:
 
 
 def train_sac(cfg) -> Trainer:
-    """Train SAC from ``cfg`` in ``cfg.run_dir``, resuming the run there; returns the finished Trainer.
-
-    SIGINT/SIGTERM stop it after the current batch with a checkpoint, so that the same call resumes it.
-    """
-    check_run_dir(cfg)
-    trainer = make_sac_trainer(cfg)
-    write_run_config(cfg)
-    with trainer.stop_on_signal():
-        trainer.train()
-    return trainer
+    """Train SAC from ``cfg`` in ``cfg.run_dir``, resuming the run there (:func:`~pipeline.runs.train_in_run_dir`)."""
+    return train_in_run_dir(cfg, make_sac_trainer)
