@@ -82,18 +82,18 @@ def check_disk(needed: int, out: str, sizes: dict) -> None:
         raise ValueError(f"{_sizes(sizes)} need about {_gib(needed)} of disk (estimated), {out} has {_gib(free)} free")
 
 
-def check_preference_data(root: str, splits, tasks, segment_length: int | None = None):
+def check_preference_data(root: str, splits, tasks, segment_length: int | None = None, recipe=None):
     """The recipe of the preference set at ``root``, after checking that each split holds ``tasks``, complete.
 
     Reads the set's metadata and walks its folders (no shard is mapped): a set still being built,
     one holding a pickle, or one whose episodes are shorter than ``segment_length`` fails here,
-    before any work. Returns the recipe.
+    before any work. Returns the recipe (``recipe``: one the caller has read already).
     """
     from pipeline.data.episodes import read_metadata
     from pipeline.data.preference_sets import DatasetError, goal_shard_path, read_recipe
     from pipeline.io import refuse_pickles
 
-    recipe = read_recipe(root)
+    recipe = read_recipe(root) if recipe is None else recipe
     for split in splits:
         for task in tasks:
             if task not in recipe.tasks(split):

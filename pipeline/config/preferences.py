@@ -149,9 +149,9 @@ class PretrainConfig(RewardModelJob):
                              f"of {self.dataset_root}")
         if self.valid_every and not recipe.valid_tasks:
             raise DatasetError(f"preference set {self.dataset_root} has no valid tasks; set valid_every=0 to skip validation")
-        check_preference_data(self.dataset_root, ["train"], recipe.train_tasks, self.segment_length)
+        check_preference_data(self.dataset_root, ["train"], recipe.train_tasks, self.segment_length, recipe)
         if self.valid_every:
-            check_preference_data(self.dataset_root, ["valid"], recipe.valid_tasks)
+            check_preference_data(self.dataset_root, ["valid"], recipe.valid_tasks, recipe=recipe)
         refuse_unsafe_checkpoint(Path(self.out) / CHECKPOINTS)
 
 
