@@ -18,7 +18,8 @@ train_tasks:              # meta-training tasks, split "train" (the report's dat
   - reach-v3
   - sweep-v3
   - window-open-v3
-valid_tasks:              # adaptation tasks, splits "valid" (same recipe) and "valid_prior" (datasets/mw_valid, mw_valid_policy_v1)
+valid_tasks:              # adaptation tasks (ML10's 5 test tasks), splits "valid" (same recipe) and "valid_prior" (datasets/mw_valid, mw_valid_policy_v1)
+  - door-close-v3
   - drawer-open-v3
   - lever-pull-v3
   - shelf-place-v3

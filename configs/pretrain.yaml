@@ -26,6 +26,8 @@ outer_lr: 1.0e-3          # beta, the outer Adam step size (reptile: epsilon, ty
 inner_optimizer: sgd      # sgd | adam; adam for reptile only
 learn_inner_lr: false     # Meta-SGD step sizes per parameter entry (maml, iterated_maml)
 tasks_per_step: 5         # meta-batch: training tasks drawn per outer step, without replacement
+exclude_tasks: null       # training tasks of the set left out, e.g. [drawer-close-v3, door-open-v3]: the reversed twins
+                          # of the test tasks drawer-open-v3 and door-close-v3 (README: reward transfer); null: none
 outer_steps: 1000         # meta-updates (the report: 1000 epochs)
 
 # --- validation on the set's held-out (valid) tasks ---

@@ -95,6 +95,16 @@ def test_every_algorithm_meta_trains(algorithm, overrides, dataset_root, tmp_pat
     assert not torch.equal(run.model.state_dict()["net.0.weight"], RewardEnsemble(hidden_dim=8, num_members=2).state_dict()["net.0.weight"])
 
 
+def test_excluded_tasks_are_left_out_of_meta_training(dataset_root, tmp_path):
+    run = pretrain_reward_model(_config(dataset_root, tmp_path / "run", exclude_tasks=["door-open-v3"], outer_steps=2,
+                                        valid_every=0))
+    assert run.train_queries.tasks == ("reach-v3", "push-v3") and len(run.train_queries) == 2 * 40
+    with pytest.raises(ValueError, match=r"^exclude_tasks names drawer-open-v3, not a train task of the set \(reach-v3, push-v3, door-open-v3\)$"):
+        _config(dataset_root, tmp_path / "bad", exclude_tasks=["drawer-open-v3"]).preflight()
+    with pytest.raises(ValueError, match="tasks_per_step=2 exceeds the 1 train tasks"):
+        _config(dataset_root, tmp_path / "bad", exclude_tasks=["door-open-v3", "push-v3"]).preflight()
+
+
 def test_meta_batches_are_distinct_tasks_with_disjoint_support_and_query(dataset_root, tmp_path):
     cfg = _config(dataset_root, tmp_path, support_pairs=3, query_pairs=4, tasks_per_step=2)
     pools = [TensorDict({"query_id": torch.arange(10) + 100 * task}, [10]) for task in range(3)]

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import List, Optional
 
 from omegaconf import MISSING
 
@@ -120,6 +120,7 @@ class PretrainConfig(RewardModelJob):
     checkpoint_every: int = MISSING
     progress: bool = MISSING
     num_threads: int = MISSING
+    exclude_tasks: Optional[List[str]] = None  # a default: settings of runs from before this key match on resume
 
     def __post_init__(self):
         from pipeline.meta import META_ALGORITHMS, MetaLearner
@@ -141,15 +142,19 @@ class PretrainConfig(RewardModelJob):
         from pipeline.data.preference_sets import DatasetError, read_recipe
         from pipeline.runs import CHECKPOINTS, refuse_unsafe_checkpoint
 
+        from pipeline.meta.pretrain import meta_training_tasks
+
         recipe = read_recipe(self.dataset_root)
-        if not recipe.train_tasks:
-            raise DatasetError(f"preference set {self.dataset_root} has no train tasks to meta-train on")
-        if self.tasks_per_step > len(recipe.train_tasks):
-            raise ValueError(f"tasks_per_step={self.tasks_per_step} exceeds the {len(recipe.train_tasks)} train tasks "
-                             f"of {self.dataset_root}")
+        tasks = meta_training_tasks(recipe.train_tasks, self.exclude_tasks)
+        if not tasks:
+            raise DatasetError(f"preference set {self.dataset_root} has no train tasks to meta-train on "
+                               f"(exclude_tasks={self.exclude_tasks})")
+        if self.tasks_per_step > len(tasks):
+            raise ValueError(f"tasks_per_step={self.tasks_per_step} exceeds the {len(tasks)} train tasks "
+                             f"of {self.dataset_root} meta-trained on")
         if self.valid_every and not recipe.valid_tasks:
             raise DatasetError(f"preference set {self.dataset_root} has no valid tasks; set valid_every=0 to skip validation")
-        check_preference_data(self.dataset_root, ["train"], recipe.train_tasks, self.segment_length, recipe)
+        check_preference_data(self.dataset_root, ["train"], tasks, self.segment_length, recipe)
         if self.valid_every:
             check_preference_data(self.dataset_root, ["valid"], recipe.valid_tasks, recipe=recipe)
         refuse_unsafe_checkpoint(Path(self.out) / CHECKPOINTS)

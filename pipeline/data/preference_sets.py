@@ -5,7 +5,7 @@ dataset of one task on one fixed goal variation::
 
     preference_set.json          the recipe (what determines the data) and a schema tag
     train/<task>/goal_00/ ...    the 10 meta-training tasks      (the report's datasets/mw)
-    valid/<task>/goal_00/ ...    the 4 validation tasks, same recipe       (datasets/mw_valid)
+    valid/<task>/goal_00/ ...    the 5 validation tasks (ML10's test tasks), same recipe       (datasets/mw_valid)
     valid_prior/<task>/goal_00/  the validation tasks' prior-policy data   (datasets/mw_valid_policy_v1)
 
 Each goal shard holds, per the report's Data Preparation, 15 episodes of the task's expert,
@@ -88,7 +88,7 @@ TRAIN_TASKS: tuple[str, ...] = tuple(
     for name in ("basketball", "button-press-topdown", "door-open", "drawer-close", "peg-insert-side",
                  "pick-place", "push", "reach", "sweep", "window-open")
 )
-VALID_TASKS: tuple[str, ...] = ("drawer-open-v3", "lever-pull-v3", "shelf-place-v3", "sweep-into-v3")
+VALID_TASKS: tuple[str, ...] = ("door-close-v3", "drawer-open-v3", "lever-pull-v3", "shelf-place-v3", "sweep-into-v3")
 SPLITS: tuple[str, ...] = ("train", "valid", "valid_prior")
 BACKENDS: tuple[str, ...] = ("process", "ray")
 HS22_POLICY_MIX: dict[str, int] = {"expert": 15, "expert_other_goal": 25, "other_task_expert": 10, "random": 2}

@@ -43,7 +43,7 @@ import csv
 import dataclasses
 import io
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -66,7 +66,7 @@ from pipeline.runs import CHECKPOINTS, open_run, resume, seeded_generator
 if TYPE_CHECKING:
     from pipeline.config import PretrainConfig
 
-__all__ = ["PretrainRun", "INNER_LRS_SCHEMA", "MetaBatchCollector", "make_pretrain_trainer", "pretrain_reward_model"]
+__all__ = ["PretrainRun", "INNER_LRS_SCHEMA", "MetaBatchCollector", "make_pretrain_trainer", "meta_training_tasks", "pretrain_reward_model"]
 
 INNER_LRS_SCHEMA = "rewardpipe.inner_lrs.v1"
 MODEL, INNER_LRS = "reward_ensemble.safetensors", "inner_lrs.safetensors"
@@ -98,6 +98,23 @@ class PretrainRun:
     @property
     def model(self) -> RewardEnsemble:
         return self.learner.reward_model
+
+
+def meta_training_tasks(train_tasks: Sequence[str], exclude: Sequence[str] | None) -> tuple[str, ...]:
+    """The set's training tasks less ``exclude`` (e.g. a test task's reversed twin: drawer-close-v3 for drawer-open-v3).
+
+    Examples:
+        >>> meta_training_tasks(("reach-v3", "drawer-close-v3"), ["drawer-close-v3"])
+        ('reach-v3',)
+        >>> meta_training_tasks(("reach-v3",), ["push-v3"])
+        Traceback (most recent call last):
+        ...
+        ValueError: exclude_tasks names push-v3, not a train task of the set (reach-v3)
+    """
+    unknown = [task for task in exclude or () if task not in train_tasks]
+    if unknown:
+        raise ValueError(f"exclude_tasks names {', '.join(unknown)}, not a train task of the set ({', '.join(train_tasks)})")
+    return tuple(task for task in train_tasks if task not in (exclude or ()))
 
 
 def _settings(cfg: PretrainConfig) -> dict:
@@ -330,7 +347,7 @@ def pretrain_reward_model(cfg: PretrainConfig) -> PretrainRun:
     resuming = CheckpointRotation(out / CHECKPOINTS, keep_last=1).latest() is not None
     open_run(out, _settings(cfg))
     recipe = read_recipe(cfg.dataset_root)
-    train_tasks = recipe.train_tasks
+    train_tasks = meta_training_tasks(recipe.train_tasks, cfg.exclude_tasks)
     valid_tasks = recipe.valid_tasks if cfg.valid_every else ()
 
     # --- pairs and labels: drawn once, then read back from the query tables ---
