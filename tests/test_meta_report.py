@@ -41,6 +41,10 @@ def test_init_labels_name_the_pretrain_algorithm_or_folder(adapt_runs):
     assert init_label("scratch") == "scratch" and init_label("scratch", "adam") == "scratch-adam"
     assert init_label(str(adapt_runs / "pretrain" / "maml" / "reward_ensemble.safetensors")) == "maml"
     assert init_label(str(adapt_runs / "pretrain" / "reptile" / "reward_ensemble.safetensors")) == "reptile"  # folder name
+    excluding = adapt_runs / "pretrain" / "maml-no-twins"
+    excluding.mkdir()
+    (excluding / "settings.json").write_text(json.dumps({"algorithm": "maml", "exclude_tasks": ["drawer-close-v3", "door-open-v3"]}))
+    assert init_label(str(excluding / "reward_ensemble.safetensors")) == "maml-without-drawer-close-door-open"
 
 
 def test_points_are_means_and_stds_over_seeds(adapt_runs):

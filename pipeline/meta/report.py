@@ -54,16 +54,19 @@ class AdaptPoint:
 
 
 def init_label(init: str, optimizer: str = "sgd") -> str:
-    """``scratch``, the pretrain run's ``algorithm`` (its ``settings.json`` beside the checkpoint), or the checkpoint's
-    folder; ``-adam`` appended when the run adapted with Adam (``scratch-adam``: the strong from-scratch baseline)."""
+    """``scratch``, the pretrain run's ``algorithm`` (its ``settings.json`` beside the checkpoint) with the training
+    tasks it left out (``maml-without-drawer-close-door-open``), or the checkpoint's folder; ``-adam`` appended when
+    the run adapted with Adam (``scratch-adam``: the strong from-scratch baseline)."""
     suffix = "" if optimizer == "sgd" else f"-{optimizer}"
     if init == "scratch":
         return init + suffix
     settings = Path(init).parent / "settings.json"
     if settings.exists():
-        algorithm = json.loads(settings.read_text()).get("algorithm")
+        settings = json.loads(settings.read_text())
+        algorithm, excluded = settings.get("algorithm"), settings.get("exclude_tasks")
         if algorithm:
-            return algorithm + suffix
+            without = f"-without-{'-'.join(task.removesuffix('-v3') for task in excluded)}" if excluded else ""
+            return algorithm + without + suffix
     return Path(init).parent.name + suffix
 
 
