@@ -8,11 +8,13 @@ pass :func:`refuse_pickles` first.
 """
 from __future__ import annotations
 
+import csv
+import io
 import json
 import os
 import tempfile
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import torch
@@ -22,7 +24,8 @@ from omegaconf.errors import OmegaConfBaseException
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save as safetensors_bytes
 
-__all__ = ["UnsafeFileError", "refuse_pickles", "read_config_yaml", "write_bytes_atomic", "write_json_atomic", "save_safetensors", "load_safetensors"]
+__all__ = ["UnsafeFileError", "refuse_pickles", "read_config_yaml", "write_bytes_atomic", "write_json_atomic", "write_csv_atomic",
+           "save_safetensors", "load_safetensors"]
 
 _UMASK = os.umask(0o022)  # read once (setting it is the only way), then put back: new files get 0o666 less it
 os.umask(_UMASK)
@@ -53,6 +56,20 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
 def write_json_atomic(path: str | os.PathLike, payload: dict) -> Path:
     """Write ``payload`` as indented JSON, atomically."""
     return write_bytes_atomic(path, json.dumps(payload, indent=2).encode())
+
+
+def write_csv_atomic(path: str | os.PathLike, rows: Sequence[Mapping], columns: Sequence[str] | None = None) -> Path:
+    """Write ``rows`` as CSV with a header (``columns``, else the first row's keys; no rows, no columns: empty), atomically.
+
+    ``None`` values are written as empty cells.
+    """
+    text = io.StringIO()
+    columns = list(columns if columns is not None else rows[0] if rows else [])
+    if columns:
+        writer = csv.DictWriter(text, fieldnames=columns, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows({key: "" if value is None else value for key, value in row.items()} for row in rows)
+    return write_bytes_atomic(path, text.getvalue().encode())
 
 
 def save_safetensors(path: str | os.PathLike, tensors: Mapping[str, torch.Tensor], metadata: Mapping[str, str]) -> Path:

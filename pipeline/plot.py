@@ -13,7 +13,6 @@ different number of seeds along the curve. The std is numpy's (``ddof=0``).
 """
 from __future__ import annotations
 
-import csv
 import difflib
 import glob
 import io
@@ -26,7 +25,7 @@ from matplotlib.figure import Figure
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from pipeline.io import read_config_yaml, write_bytes_atomic
+from pipeline.io import read_config_yaml, write_bytes_atomic, write_csv_atomic
 
 __all__ = ["Run", "Comparison", "read_scalars", "load_runs", "group_runs", "mean_curve", "window_mean", "check_windows", "check_baseline", "welch_p", "save_figure", "compare_runs"]
 
@@ -333,9 +332,5 @@ def compare_runs(
     for metric in metrics:
         files += save_figure(_figure(groups, metric, group_by, title), out / metric.replace("/", "_"))
     rows = _window_rows(groups, group_by, metrics, windows, baseline)
-    table = io.StringIO()
-    writer = csv.DictWriter(table, fieldnames=list(rows[0]), lineterminator="\n")
-    writer.writeheader()
-    writer.writerows({key: "" if value is None else value for key, value in row.items()} for row in rows)
-    files.append(write_bytes_atomic(out / "table.csv", table.getvalue().encode()))
+    files.append(write_csv_atomic(out / "table.csv", rows))
     return Comparison(files, rows, _markdown(rows, group_by, metrics, windows))

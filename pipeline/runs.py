@@ -9,34 +9,33 @@ them and resume from them):
 * ``train-reward`` and ``pretrain``: ``settings.json``, the job's settings less what may change on
   resumption (:func:`open_run`).
 
-The resume point of PPO, SAC and pretrain is TorchRL's Trainer checkpoint in ``checkpoints/``
-(:func:`resume`, :func:`refuse_unsafe_checkpoint`); train-reward's is its own ``training_state.pt``
-(:func:`save_training_state`, :func:`load_training_state`). :func:`seeded_generator` gives each use of
+The resume point of every one of them (PPO, SAC, pretrain, train-reward) is TorchRL's Trainer checkpoint in
+``checkpoints/`` (:func:`resume`, :func:`refuse_unsafe_checkpoint`; the reward jobs' architecture and progress
+are read from its manifest first, :func:`checkpoint_frames`). :func:`seeded_generator` gives each use of
 a run's seed its own stream, so that the pairs drawn do not depend on how many shuffles came before.
 """
 from __future__ import annotations
 
-import io
 import json
-import pickle
 import random
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 from omegaconf import OmegaConf
-from torchrl.checkpoint import CheckpointError, CheckpointRotation
+from torchrl.checkpoint import Checkpoint, CheckpointError, CheckpointRotation
 from torchrl.record.loggers import CSVLogger
 from torchrl.trainers import Trainer
 
 from pipeline.io import read_config_yaml, refuse_pickles, write_bytes_atomic, write_json_atomic
 
 __all__ = [
-    "CHECKPOINTS", "SETTINGS", "TRAINING_STATE", "RESUMABLE_KEYS", "seed_process", "seeded_generator", "open_run", "check_run_dir",
-    "write_run_config", "train_in_run_dir", "refuse_unsafe_checkpoint", "resume", "save_training_state", "load_training_state",
+    "CHECKPOINTS", "SETTINGS", "RESUMABLE_KEYS", "seed_process", "seeded_generator", "open_run", "check_run_dir",
+    "write_run_config", "train_in_run_dir", "refuse_unsafe_checkpoint", "resume", "checkpoint_frames", "logged_rows",
 ]
 
-CHECKPOINTS, SETTINGS, TRAINING_STATE = "checkpoints", "settings.json", "training_state.pt"
+CHECKPOINTS, SETTINGS = "checkpoints", "settings.json"
 RESUMABLE_KEYS = {"progress", "collector.total_frames", "collector.ray_address", "device"}  # may change when a run resumes
 ADDED_KEYS = {"collector.backend": "local", "collector.num_collectors": 1}  # newer than some run dirs: what their runs had
 
@@ -157,18 +156,28 @@ def resume(trainer: Trainer) -> bool:
     return True
 
 
-def save_training_state(path: Path, state: dict) -> None:
-    """train-reward's resume point: ``state`` (tensors and plain containers) by ``torch.save``, written atomically."""
-    buffer = io.BytesIO()
-    torch.save(state, buffer)
-    write_bytes_atomic(path, buffer.getvalue())
+def checkpoint_frames(out: Path, architecture) -> int:
+    """Frames (outer steps, pairs) the newest checkpoint in ``out/checkpoints`` was saved at, 0 without one.
 
-
-def load_training_state(path: Path) -> dict:
-    """What :func:`save_training_state` wrote, with torch's weights-only unpickler; one-line ``ValueError`` if unreadable."""
+    Read from the checkpoint's manifest (JSON) before any work, with the reward model's ``architecture``
+    it holds: one-line ``ValueError`` for an unreadable manifest or another architecture.
+    """
+    latest = CheckpointRotation(out / CHECKPOINTS, keep_last=1).latest()
+    if latest is None:
+        return 0
     try:
-        return torch.load(path, weights_only=True, map_location="cpu")  # written on any device, loaded on this one
-    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError) as error:
-        lines = str(error).strip().splitlines()
-        raise ValueError(f"{path} is not a readable training state ({lines[0] if lines else type(error).__name__}); "
-                         f"delete it to start the run over") from None
+        metadata = Checkpoint.manifest(latest)["metadata"]
+        saved, frames = type(architecture)(**metadata["architecture"]), int(metadata["collected_frames"])
+    except (CheckpointError, KeyError, TypeError, OSError) as error:
+        raise ValueError(f"{latest} is not a readable checkpoint of this job ({error}); delete it to start the run over") from None
+    if saved != architecture:
+        raise ValueError(f"{latest} holds a checkpoint of {saved}, this run builds {architecture}; pick another out= or delete it")
+    return frames
+
+
+def logged_rows(logger: CSVLogger, columns: Sequence[str]) -> list[dict]:
+    """The logger's scalars of ``columns[1:]`` as rows by logged step (``columns[0]``); the logger's state is
+    checkpointed with the Trainer, so this is the whole history of a resumed run too."""
+    values = {column: dict(logger.experiment.scalars.get(column, [])) for column in columns[1:]}
+    steps = sorted(set().union(*(column.keys() for column in values.values())))
+    return [{columns[0]: step, **{column: values[column][step] for column in columns[1:]}} for step in steps]

@@ -17,7 +17,6 @@ except ``--exclude``. Pairs and held-out splits are drawn as train-reward draws 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import zlib
 from pathlib import Path
@@ -26,7 +25,7 @@ import torch
 from tqdm.auto import tqdm
 
 from pipeline.data.preference_sets import load_task_episodes, read_recipe
-from pipeline.io import write_bytes_atomic
+from pipeline.io import write_csv_atomic
 from pipeline.preferences import gather_segments, label_pairs, make_teacher, split_episodes
 from pipeline.rewards.bradley_terry import evaluate_reward_model, train_reward_model
 from pipeline.rewards.model import RewardEnsemble
@@ -85,9 +84,9 @@ def main() -> None:
             for target in targets:
                 accuracy = evaluate_reward_model(model, heldout[target], batch_size=1024)["accuracy"].item()
                 rows.append({"source": name, "target": target, "seed": seed, "accuracy": round(accuracy, 4)})
-    write_csv(out / "transfer.csv", rows)
+    write_csv_atomic(out / "transfer.csv", rows)
     means = mean_rows(rows)
-    write_csv(out / "transfer_mean.csv", means)
+    write_csv_atomic(out / "transfer_mean.csv", means)
     plot(means, list(sources), targets, out / "transfer", args)
     print(json.dumps({"sources": list(sources), "targets": targets, "seeds": args.seeds,
                       "below_chance": [f"{r['source']}->{r['target']}" for r in means if r["mean"] < 0.45]}))
@@ -100,16 +99,6 @@ def mean_rows(rows: list[dict]) -> list[dict]:
     return [{"source": source, "target": target, "mean": round(float(torch.tensor(acc).mean()), 3),
              "std": round(float(torch.tensor(acc).std(correction=0)), 3), "seeds": len(acc)}
             for (source, target), acc in grouped.items()]
-
-
-def write_csv(path: Path, rows: list[dict]) -> None:
-    import io
-
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=list(rows[0]))
-    writer.writeheader()
-    writer.writerows(rows)
-    write_bytes_atomic(path, text.getvalue().encode())
 
 
 def plot(means: list[dict], sources: list[str], targets: list[str], stem: Path, args) -> None:

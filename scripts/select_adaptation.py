@@ -9,17 +9,15 @@ then fixed for the test tasks.
 
 A setting is (init, optimizer, lr, steps, weight_decay, method, prior); its score is the mean of
 ``post_adaptation/accuracy`` over every task, K and seed it was run at (each setting must have
-been run on the same grid). Prints a table, best first, and the best setting as the last line (JSON).
+been run on the same grid). Prints every setting, best first, and the best setting as the last line (JSON).
 """
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import json
 import statistics
 
-from pipeline.io import write_bytes_atomic
+from pipeline.io import write_csv_atomic
 from pipeline.meta.report import load_adapt_results
 
 SETTING = ("init_label", "optimizer", "lr", "steps", "weight_decay", "method", "prior")
@@ -46,13 +44,10 @@ def main() -> None:
                      "mean": round(statistics.fmean(r[args.metric] for r in results), 4),
                      **{f"K={k}": round(statistics.fmean(v), 4) for k, v in sorted(per_k.items())}})
     rows.sort(key=lambda row: -row["mean"])
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=list(rows[0]))
-    writer.writeheader()
-    writer.writerows(rows)
     if args.out:
-        write_bytes_atomic(args.out, text.getvalue().encode())
-    print(text.getvalue(), end="")
+        write_csv_atomic(args.out, rows)
+    for row in rows:
+        print(", ".join(f"{key}={value}" for key, value in row.items()))
     print(json.dumps(rows[0]))
 
 

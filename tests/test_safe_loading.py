@@ -275,7 +275,7 @@ def test_pretrain_does_not_resume_from_a_poisoned_checkpoint(preference_set, tmp
     assert snapshot(tmp_path / "meta") == before
 
 
-def test_train_reward_does_not_resume_from_a_poisoned_training_state(preference_set, tmp_path, marker):
+def test_train_reward_does_not_resume_from_a_poisoned_checkpoint(preference_set, tmp_path, marker):
     def config(epochs):
         return TrainRewardConfig(
             dataset_root=str(preference_set), split="train", task="reach-v3", segment_length=K, discounted_labels=False,
@@ -284,13 +284,12 @@ def test_train_reward_does_not_resume_from_a_poisoned_training_state(preference_
 
     train_reward_from_scratch(config(1))
     longer = config(2)
-    state = tmp_path / "reward" / "training_state.pt"
-    torch.save(Payload(marker), state)  # a torch file whose pickle would run the payload without weights_only
+    bad = poison_memmap(_component(tmp_path / "reward", "loss_module") / "state", marker)
     before = snapshot(tmp_path / "reward")
     for resume in (lambda epochs: config(epochs).preflight(), lambda _: train_reward_from_scratch(longer)):  # preflight, then the run's own
-        with pytest.raises(ValueError) as error:
+        with pytest.raises(UnsafeFileError) as error:
             resume(2)
-        assert one_line(error).startswith(f"{state} is not a readable training state (Weights only load failed")
+        assert f"{bad} is a pickle" in one_line(error)
     assert snapshot(tmp_path / "reward") == before
 
 

@@ -64,19 +64,19 @@ def test_run_writes_checkpoint_queries_and_log(dataset_root, tmp_path):
 
 def test_resume_after_a_kill_equals_an_uninterrupted_run(dataset_root, tmp_path, monkeypatch):
     reference = train_reward_from_scratch(_config(dataset_root, tmp_path / "reference"))
-    real_write_log = train_module._write_log
+    real_write_outputs = train_module._write_outputs
     calls = []
 
-    def write_log_then_die(path, history):
-        calls.append(len(history))
-        real_write_log(path, history)
+    def write_outputs_then_die(*args):
+        calls.append(1)
+        real_write_outputs(*args)
         if len(calls) == 2:
-            raise KeyboardInterrupt  # killed after epoch 2's checkpoint
+            raise KeyboardInterrupt  # killed after epoch 2's files, before its checkpoint
 
-    monkeypatch.setattr(train_module, "_write_log", write_log_then_die)
+    monkeypatch.setattr(train_module, "_write_outputs", write_outputs_then_die)
     with pytest.raises(KeyboardInterrupt):
         train_reward_from_scratch(_config(dataset_root, tmp_path / "killed"))
-    monkeypatch.setattr(train_module, "_write_log", real_write_log)
+    monkeypatch.setattr(train_module, "_write_outputs", real_write_outputs)
     assert len(_log_rows(tmp_path / "killed")) == 2
 
     resumed = train_reward_from_scratch(_config(dataset_root, tmp_path / "killed"))

@@ -90,12 +90,11 @@ class TrainRewardConfig(RewardModelJob):
         positive("lr", self.lr)
 
     def preflight(self) -> None:
-        """The task's data, complete; a saved training state that cannot be read is reported now, not mid-run."""
-        from pipeline.runs import TRAINING_STATE, load_training_state
+        """The task's data, complete; a poisoned checkpoint to resume is refused now, not mid-run."""
+        from pipeline.runs import CHECKPOINTS, refuse_unsafe_checkpoint
 
         check_preference_data(self.dataset_root, [self.split], [self.task], self.segment_length)
-        if (Path(self.out) / TRAINING_STATE).exists():
-            load_training_state(Path(self.out) / TRAINING_STATE)
+        refuse_unsafe_checkpoint(Path(self.out) / CHECKPOINTS)
 
 
 @dataclass

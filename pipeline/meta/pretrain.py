@@ -39,9 +39,7 @@ same weights, same logged values).
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -50,18 +48,18 @@ from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.checkpoint import Checkpoint, CheckpointError, CheckpointRotation
+from torchrl.checkpoint import Checkpoint, CheckpointRotation
 from torchrl.record.loggers import CSVLogger
 from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
 from pipeline.data.preference_sets import load_task_episodes, read_recipe
-from pipeline.io import save_safetensors, write_bytes_atomic
+from pipeline.io import save_safetensors, write_csv_atomic
 from pipeline.meta.algorithms import MetaLearner, adapt, meta_batch
 from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, label_pairs, make_teacher, split_episodes
 from pipeline.rewards.bradley_terry import evaluate_reward_model
 from pipeline.devices import resolve_device
 from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
-from pipeline.runs import CHECKPOINTS, open_run, resume, seeded_generator
+from pipeline.runs import CHECKPOINTS, checkpoint_frames, logged_rows, open_run, resume, seeded_generator
 
 if TYPE_CHECKING:
     from pipeline.config import PretrainConfig
@@ -123,26 +121,6 @@ def _settings(cfg: PretrainConfig) -> dict:
 
 def _architecture(cfg: PretrainConfig) -> RewardArchitecture:
     return RewardArchitecture(hidden_dim=cfg.hidden_dim, num_members=cfg.ensemble_size)
-
-
-def _check_resume_point(out: Path, cfg: PretrainConfig) -> None:
-    """One-line ``ValueError`` before any work for a newest checkpoint of another architecture or with more steps taken.
-
-    Both are read from the checkpoint's manifest (JSON), written with every checkpoint.
-    """
-    latest = CheckpointRotation(out / CHECKPOINTS, keep_last=1).latest()
-    if latest is None:
-        return
-    try:
-        metadata = Checkpoint.manifest(latest)["metadata"]
-        saved, steps = RewardArchitecture(**metadata["architecture"]), int(metadata["collected_frames"])
-    except (CheckpointError, KeyError, TypeError, OSError) as error:
-        raise ValueError(f"{latest} is not a readable pretrain checkpoint ({error}); delete it to start the run over") from None
-    architecture = _architecture(cfg)
-    if saved != architecture:
-        raise ValueError(f"{latest} holds a checkpoint of {saved}, this run builds {architecture}; pick another out= or delete it")
-    if steps > cfg.outer_steps:
-        raise ValueError(f"run {out} has taken {steps} outer steps already, outer_steps={cfg.outer_steps} asked")
 
 
 def _concat(tables: list[QueryTable]) -> QueryTable:
@@ -242,29 +220,14 @@ def _validate(learner: MetaLearner, valid_pairs: dict[str, list[TensorDictBase]]
     return row
 
 
-def _table(logger: CSVLogger, columns: tuple[str, ...]) -> list[dict]:
-    """The logger's scalars of ``columns`` as rows by step (the logger's state is checkpointed: no other history)."""
-    values = {column: dict(logger.experiment.scalars.get(column, [])) for column in columns[1:]}
-    steps = sorted(set().union(*(column.keys() for column in values.values())))
-    return [{"step": step, **{column: values[column][step] for column in columns[1:]}} for step in steps]
-
-
-def _write_csv(path: Path, columns: tuple[str, ...], rows: list[dict]) -> None:
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=columns)
-    writer.writeheader()
-    writer.writerows(rows)
-    write_bytes_atomic(path, text.getvalue().encode())
-
-
 def _write_outputs(out: Path, learner: MetaLearner, logger: CSVLogger, valid_columns: tuple[str, ...]) -> None:
     """The meta-init (and learned step sizes) and the wide log.csv / valid.csv tables."""
     learner.reward_model.save(out / MODEL)
     if len(learner.inner_lrs):
         names = [name for name, _ in learner.reward_model.named_parameters()]
         save_safetensors(out / INNER_LRS, dict(zip(names, learner.inner_lrs)), {"schema": INNER_LRS_SCHEMA})
-    _write_csv(out / LOG, _LOG_COLUMNS, _table(logger, _LOG_COLUMNS))
-    _write_csv(out / VALID_LOG, valid_columns, _table(logger, valid_columns))
+    write_csv_atomic(out / LOG, logged_rows(logger, _LOG_COLUMNS), _LOG_COLUMNS)
+    write_csv_atomic(out / VALID_LOG, logged_rows(logger, valid_columns), valid_columns)
 
 
 def make_pretrain_trainer(cfg: PretrainConfig, learner: MetaLearner, collector: MetaBatchCollector,
@@ -343,8 +306,10 @@ def pretrain_reward_model(cfg: PretrainConfig) -> PretrainRun:
     """
     out = Path(cfg.out)
     torch.set_num_threads(cfg.num_threads)
-    _check_resume_point(out, cfg)
-    resuming = CheckpointRotation(out / CHECKPOINTS, keep_last=1).latest() is not None
+    steps_taken = checkpoint_frames(out, _architecture(cfg))
+    if steps_taken > cfg.outer_steps:
+        raise ValueError(f"run {out} has taken {steps_taken} outer steps already, outer_steps={cfg.outer_steps} asked")
+    resuming = steps_taken > 0
     open_run(out, _settings(cfg))
     recipe = read_recipe(cfg.dataset_root)
     train_tasks = meta_training_tasks(recipe.train_tasks, cfg.exclude_tasks)
@@ -381,4 +346,5 @@ def pretrain_reward_model(cfg: PretrainConfig) -> PretrainRun:
     # A kill between the checkpoint and the files, or a stop by signal, leaves them behind: catch up.
     valid_columns = _valid_columns(valid_pairs)
     _write_outputs(out, learner, trainer.logger, valid_columns)
-    return PretrainRun(learner, train_queries, _table(trainer.logger, _LOG_COLUMNS), _table(trainer.logger, valid_columns))
+    return PretrainRun(learner, train_queries, logged_rows(trainer.logger, _LOG_COLUMNS),
+                       logged_rows(trainer.logger, valid_columns))

@@ -18,7 +18,6 @@ where it never reaches the target within its Ks, the K needed is empty.
 """
 from __future__ import annotations
 
-import csv
 import glob
 import io
 import json
@@ -30,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from pipeline.io import write_bytes_atomic
+from pipeline.io import write_bytes_atomic, write_csv_atomic
 
 __all__ = ["AdaptPoint", "init_label", "load_adapt_results", "adapt_points", "queries_needed", "queries_saved_rows",
            "report_adaptation"]
@@ -147,15 +146,6 @@ def queries_saved_rows(points: Sequence[AdaptPoint], reference: str = "scratch")
     return rows
 
 
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    text = io.StringIO()
-    if rows:
-        writer = csv.DictWriter(text, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    write_bytes_atomic(path, text.getvalue().encode())
-
-
 def _figure(points: Sequence[AdaptPoint], metric: str, title: str) -> Figure:
     figure = Figure(figsize=(5, 3.6), layout="constrained")
     ax = figure.subplots()
@@ -195,6 +185,6 @@ def report_adaptation(results: Sequence[dict], out: str | Path, metric: str = "p
     table = [{"task": p.task, "prior": p.prior, "method": p.method, "init": p.init, "K": p.num_queries,
               f"{metric}_mean": round(p.mean, 4), f"{metric}_std": round(p.std, 4), "seeds": p.seeds} for p in points]
     saved = queries_saved_rows(points, reference)
-    _write_csv(out / "table.csv", table)
-    _write_csv(out / "queries_saved.csv", saved)
+    write_csv_atomic(out / "table.csv", table)
+    write_csv_atomic(out / "queries_saved.csv", saved)
     return files + [out / "table.csv", out / "queries_saved.csv"], table, saved

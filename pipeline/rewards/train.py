@@ -2,13 +2,16 @@
 
 The job reads top to bottom: the task's episodes from a preference set, a held-out split of
 them, pairs of segments with teacher labels (stored as query tables, so later stages reuse
-the same pairs), the ensemble and Adam, the resume point, then the epoch loop (Adam steps on
-the Bradley-Terry loss, evaluation, checkpoint, log). Files in ``out``::
+the same pairs), the ensemble and Adam, then TorchRL's ``Trainer`` over shuffled minibatches
+of the training pairs (:class:`EpochMinibatches`: one Adam step on the Bradley-Terry loss per
+minibatch) and its resume point, as pretrain, PPO and SAC have theirs. Files in ``out``::
 
     settings.json                what a resumed run must match (only ``epochs`` may grow)
     queries_train.safetensors    training pairs with the teacher's labels (QueryTable)
     queries_heldout.safetensors  pairs of held-out episodes with the oracle's labels (QueryTable)
-    training_state.pt            the resume point: epoch, ensemble and Adam state, shuffling RNG, history
+    checkpoints/                 the resume point (torchrl.checkpoint, newest only): ensemble, Adam, shuffling RNG,
+                                 logger scalars, Trainer counters, RNG; the architecture in its manifest
+    logs/scalars/                the CSVLogger's files, one per metric, against the pairs seen
     reward_ensemble.safetensors  the ensemble (RewardEnsemble.save), for later stages
     log.csv                      per epoch: train/ and val/ loss_preference, preference_nll, accuracy
 
@@ -17,38 +20,37 @@ possibly discounted, segment returns), so ``val/accuracy`` is agreement with the
 preference whatever the training teacher's irrationality. Queries the teacher skips are
 dropped (B-Pref). ``train/*`` is measured after each epoch on all training pairs, like ``val/*``.
 
-Why the epoch is written here rather than a call to
-:func:`~pipeline.rewards.train_reward_model`: that function builds its Adam inside and runs
-all epochs in one call, so Adam's moments can neither be checkpointed each epoch nor restored
-after a kill. The epoch below is the same step (Adam on :class:`BradleyTerryLoss` over
-shuffled minibatches) with the optimizer owned by the job.
+One Trainer frame is one training pair: an epoch is ``len(train pairs)`` frames, a checkpoint
+is written at every epoch's end, and a resumed run continues exactly as an uninterrupted one
+(same shuffles, weights and logged values).
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDictBase
-from tqdm.auto import tqdm
+from torchrl.checkpoint import Checkpoint, CheckpointRotation
+from torchrl.record.loggers import CSVLogger
+from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
 from pipeline.data.preference_sets import load_task_episodes
-from pipeline.io import write_bytes_atomic
-from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, label_pairs, make_teacher, split_episodes
-from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model, fit_epoch
 from pipeline.devices import resolve_device
-from pipeline.rewards.model import RewardEnsemble
-from pipeline.runs import TRAINING_STATE, load_training_state, open_run, save_training_state, seeded_generator
+from pipeline.io import write_csv_atomic
+from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, label_pairs, make_teacher, split_episodes
+from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model
+from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
+from pipeline.runs import CHECKPOINTS, checkpoint_frames, logged_rows, open_run, resume, seeded_generator
 
 if TYPE_CHECKING:
     from pipeline.config import TrainRewardConfig
 
-__all__ = ["RewardRun", "train_reward_from_scratch"]
+__all__ = ["RewardRun", "EpochMinibatches", "train_reward_from_scratch"]
 
 MODEL, LOG = "reward_ensemble.safetensors", "log.csv"
 TRAIN_QUERIES, HELDOUT_QUERIES = "queries_train.safetensors", "queries_heldout.safetensors"
@@ -68,21 +70,40 @@ class RewardRun:
     history: list[dict[str, float]]
 
 
+class EpochMinibatches:
+    """The Trainer's data source: the training pairs in shuffled minibatches of ``batch_size``, epoch after epoch.
+
+    Each epoch is one ``randperm`` of the pairs from ``generator``, whose state is the
+    collector's ``state_dict``. Checkpoints fall on epoch ends, before the next permutation is
+    drawn, so a resumed run shuffles as an uninterrupted one.
+    """
+
+    init_random_frames = 0  # read by Trainer.train: optimise from the first batch
+
+    def __init__(self, pairs: TensorDictBase, batch_size: int, generator: torch.Generator):
+        self.pairs, self.batch_size, self.generator = pairs, batch_size, generator
+
+    def __iter__(self) -> Iterator[TensorDictBase]:
+        while True:
+            for index in torch.randperm(len(self.pairs), generator=self.generator).split(self.batch_size):
+                yield self.pairs[index]
+
+    def state_dict(self) -> dict:
+        return {"generator": self.generator.get_state()}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.generator.set_state(state_dict["generator"])
+
+    def shutdown(self) -> None:
+        pass  # nothing runs in the background
+
+
 def _settings(cfg: TrainRewardConfig) -> dict:
     return {name: value for name, value in dataclasses.asdict(cfg).items() if name not in _RESUMABLE}
 
 
-def _save_state(path: Path, model, optimizer, shuffle: torch.Generator, history: list[dict]) -> None:
-    save_training_state(path, {"epoch": len(history), "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                               "shuffle": shuffle.get_state(), "history": history})
-
-
-def _write_log(path: Path, history: list[dict]) -> None:
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=_LOG_COLUMNS)
-    writer.writeheader()
-    writer.writerows(history)
-    write_bytes_atomic(path, text.getvalue().encode())
+def _architecture(cfg: TrainRewardConfig) -> RewardArchitecture:
+    return RewardArchitecture(hidden_dim=cfg.hidden_dim, num_members=cfg.ensemble_size)
 
 
 def _metrics(prefix: str, model: RewardEnsemble, pairs: TensorDictBase) -> dict[str, float]:
@@ -90,21 +111,78 @@ def _metrics(prefix: str, model: RewardEnsemble, pairs: TensorDictBase) -> dict[
     return {f"{prefix}/{name}": means[name].item() for name in _METRICS}
 
 
+def _history(logger: CSVLogger, epoch_frames: int) -> list[dict]:
+    """log.csv's rows: the logged epoch-end metrics, their step (pairs seen) turned into the epoch."""
+    return [{**row, "epoch": row["epoch"] // epoch_frames} for row in logged_rows(logger, _LOG_COLUMNS)]
+
+
+def _write_outputs(out: Path, model: RewardEnsemble, logger: CSVLogger, epoch_frames: int) -> None:
+    model.save(out / MODEL)
+    write_csv_atomic(out / LOG, _history(logger, epoch_frames), _LOG_COLUMNS)
+
+
+def make_reward_trainer(cfg: TrainRewardConfig, model: RewardEnsemble, train_pairs: TensorDictBase,
+                        heldout_pairs: TensorDictBase) -> Trainer:
+    """TorchRL's Trainer over :class:`EpochMinibatches`: per minibatch one Adam step on ``loss_preference``.
+
+    At each epoch's end (``post_steps_log``) the ensemble is scored on all training and held-out
+    pairs, logged with the epoch's time, and the ensemble and ``log.csv`` are written, just
+    before the Trainer's checkpoint of the same step.
+    """
+    out, epoch_frames = Path(cfg.out), len(train_pairs)
+    architecture = dataclasses.asdict(model.architecture)
+    trainer = Trainer(
+        collector=EpochMinibatches(train_pairs, cfg.batch_size, seeded_generator(cfg.seed, _SHUFFLE_STREAM)),
+        total_frames=cfg.epochs * epoch_frames,
+        frame_skip=1,
+        optim_steps_per_batch=1,
+        loss_module=BradleyTerryLoss(model),
+        optimizer=torch.optim.Adam(model.parameters(), lr=cfg.lr),
+        optimization_stepper=DefaultOptimizationStepper(),
+        clip_norm=None,  # no clipping (PEBBLE's)
+        logger=CSVLogger(exp_name="logs", log_dir=str(out)),
+        log_interval=0,
+        progress_bar=cfg.progress,
+        checkpoint=Checkpoint(),
+        checkpoint_rotation=CheckpointRotation(out / CHECKPOINTS, keep_last=1),
+        checkpoint_metadata=lambda trainer: {"architecture": architecture},  # read before work on resumption
+        save_trainer_interval=epoch_frames - 1,  # the Trainer saves once more than this many frames passed: each epoch
+        auto_log_optim_steps=False,
+    )
+    clock = {"start": time.perf_counter()}
+
+    def end_of_epoch(batch) -> dict | None:
+        if trainer.collected_frames % epoch_frames:
+            return None
+        row = {**_metrics("train", model, train_pairs), **_metrics("val", model, heldout_pairs),
+               "time/epoch_s": time.perf_counter() - clock["start"]}
+        clock["start"] = time.perf_counter()
+        return row
+
+    def write_outputs(batch) -> None:
+        if trainer.collected_frames % epoch_frames == 0:
+            _write_outputs(out, model, trainer.logger, epoch_frames)
+
+    trainer.register_op("post_steps_log", end_of_epoch)
+    trainer.register_op("post_steps_log", write_outputs)
+    return trainer
+
+
 def train_reward_from_scratch(cfg: TrainRewardConfig) -> RewardRun:
     """Run (or resume) ``rewardpipe train-reward``: see the module docstring for what is written.
 
     Raises:
         ValueError: one line, for a run folder of other settings, a damaged dataset shard
-            (:class:`~pipeline.data.DatasetError`) or a damaged training state.
+            (:class:`~pipeline.data.DatasetError`) or a damaged checkpoint.
     """
     out = Path(cfg.out)
     open_run(out, _settings(cfg))
+    frames_done = checkpoint_frames(out, _architecture(cfg))
     episodes = load_task_episodes(cfg.dataset_root, cfg.split, cfg.task)
     k = cfg.segment_length
 
     # --- pairs and labels: drawn once, then read back from the query tables ---
-    state = load_training_state(out / TRAINING_STATE) if (out / TRAINING_STATE).exists() else None
-    if state is None:
+    if not frames_done:
         data = seeded_generator(cfg.seed, _DATA_STREAM)
         train_index, heldout_index = split_episodes(len(episodes), cfg.heldout_episode_fraction, data)
         discount = HS22_DISCOUNT if cfg.discounted_labels else 1.0
@@ -115,39 +193,21 @@ def train_reward_from_scratch(cfg: TrainRewardConfig) -> RewardRun:
         heldout_queries.save(out / HELDOUT_QUERIES)
     else:
         train_queries, heldout_queries = QueryTable.load(out / TRAIN_QUERIES), QueryTable.load(out / HELDOUT_QUERIES)
+        if frames_done > cfg.epochs * len(train_queries):
+            raise ValueError(f"run {out} has trained {frames_done // len(train_queries)} epochs already, "
+                             f"epochs={cfg.epochs} asked")
     device = resolve_device(cfg.device)
     train_pairs = gather_segments(episodes, train_queries.rows, k).to(device)
     heldout_pairs = gather_segments(episodes, heldout_queries.rows, k).to(device)
     del episodes  # the pairs hold what training needs
 
-    # --- model, optimizer, resume point ---
+    # --- model, the Trainer and its resume point, then the epochs ---
     model = RewardEnsemble(hidden_dim=cfg.hidden_dim, num_members=cfg.ensemble_size, seed=cfg.seed).to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    shuffle = seeded_generator(cfg.seed, _SHUFFLE_STREAM)
-    history: list[dict[str, float]] = []
-    if state is not None:
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        shuffle.set_state(state["shuffle"])
-        history = state["history"]
-    if len(history) > cfg.epochs:
-        raise ValueError(f"run {out} has trained {len(history)} epochs already, epochs={cfg.epochs} asked")
-    loss_fn = BradleyTerryLoss(model)
-
-    # --- the loop: one pass of Adam steps, evaluate, checkpoint, log ---
-    bar = tqdm(range(len(history), cfg.epochs), initial=len(history), total=cfg.epochs,
-               desc=f"reward model {cfg.task}", unit="epoch", disable=not cfg.progress)
-    for epoch in bar:
-        start = time.perf_counter()
-        fit_epoch(loss_fn, optimizer, train_pairs, cfg.batch_size, shuffle)
-        row = {"epoch": epoch + 1, **_metrics("train", model, train_pairs), **_metrics("val", model, heldout_pairs)}
-        row["time/epoch_s"] = time.perf_counter() - start
-        history.append(row)
-        _save_state(out / TRAINING_STATE, model, optimizer, shuffle, history)  # the resume point goes first
-        model.save(out / MODEL)
-        _write_log(out / LOG, history)
-        bar.set_postfix(val_accuracy=f"{row['val/accuracy']:.3f}")
-    # A kill between the state and the files after it leaves them one epoch behind: catch up.
-    model.save(out / MODEL)
-    _write_log(out / LOG, history)
-    return RewardRun(model, train_queries, heldout_queries, history)
+    trainer = make_reward_trainer(cfg, model, train_pairs, heldout_pairs)
+    resume(trainer)
+    if trainer.collected_frames < trainer.total_frames:
+        with trainer.stop_on_signal():
+            trainer.train()
+    # A kill between the files and the checkpoint, or a stop by signal, leaves them behind: catch up.
+    _write_outputs(out, model, trainer.logger, len(train_pairs))
+    return RewardRun(model, train_queries, heldout_queries, _history(trainer.logger, len(train_pairs)))
