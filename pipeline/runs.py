@@ -32,7 +32,7 @@ from pipeline.io import read_config_yaml, refuse_pickles, write_bytes_atomic, wr
 
 __all__ = [
     "CHECKPOINTS", "SETTINGS", "RESUMABLE_KEYS", "seed_process", "seeded_generator", "open_run", "check_run_dir",
-    "write_run_config", "train_in_run_dir", "refuse_unsafe_checkpoint", "resume", "checkpoint_frames", "logged_rows",
+    "write_run_config", "train_in_run_dir", "refuse_unsafe_checkpoint", "resume", "SeededBatches", "checkpoint_frames", "logged_rows",
 ]
 
 CHECKPOINTS, SETTINGS = "checkpoints", "settings.json"
@@ -154,6 +154,28 @@ def resume(trainer: Trainer) -> bool:
     if isinstance(trainer.logger, CSVLogger):
         _drop_rows_after(Path(trainer.logger.experiment.log_dir) / "scalars", trainer.collected_frames)
     return True
+
+
+class SeededBatches:
+    """Base of a Trainer's in-memory data source (no env): batches drawn with one seeded ``sampler``.
+
+    The sampler's state is the source's ``state_dict``, which the Trainer's checkpoint holds, so a
+    resumed run draws the batches an uninterrupted one would. Subclasses write ``__iter__``.
+    """
+
+    init_random_frames = 0  # read by Trainer.train: optimise from the first batch
+
+    def __init__(self, sampler: torch.Generator):
+        self.sampler = sampler
+
+    def state_dict(self) -> dict:
+        return {"sampler": self.sampler.get_state()}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.sampler.set_state(state_dict["sampler"])
+
+    def shutdown(self) -> None:
+        pass  # nothing runs in the background
 
 
 def checkpoint_frames(out: Path, architecture) -> int:

@@ -59,7 +59,7 @@ from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, lab
 from pipeline.rewards.bradley_terry import evaluate_reward_model
 from pipeline.devices import resolve_device
 from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
-from pipeline.runs import CHECKPOINTS, checkpoint_frames, logged_rows, open_run, resume, seeded_generator
+from pipeline.runs import CHECKPOINTS, SeededBatches, checkpoint_frames, logged_rows, open_run, resume, seeded_generator
 
 if TYPE_CHECKING:
     from pipeline.config import PretrainConfig
@@ -179,32 +179,21 @@ def _task_batches(train_pairs: list[TensorDictBase], cfg: PretrainConfig, sample
     return batches
 
 
-class MetaBatchCollector:
+class MetaBatchCollector(SeededBatches):
     """The Trainer's data source: an endless stream of meta-batches, one per outer step.
 
     Each batch is :func:`~pipeline.meta.algorithms.meta_batch` of :func:`_task_batches` (batch
     size ``[]``: one frame per outer step, so the Trainer's ``total_frames`` is the number of
-    outer steps). The sampler's RNG state is the collector's ``state_dict``, which the
-    Trainer's checkpoint saves, so a resumed run draws the meta-batches an uninterrupted run would.
+    outer steps); the sampler's state is checkpointed (:class:`~pipeline.runs.SeededBatches`).
     """
 
-    init_random_frames = 0  # read by Trainer.train: optimise from the first batch
-
     def __init__(self, train_pairs: list[TensorDictBase], cfg: PretrainConfig, sampler: torch.Generator):
-        self.train_pairs, self.cfg, self.sampler = train_pairs, cfg, sampler
+        super().__init__(sampler)
+        self.train_pairs, self.cfg = train_pairs, cfg
 
     def __iter__(self) -> Iterator[TensorDict]:
         while True:
             yield meta_batch(_task_batches(self.train_pairs, self.cfg, self.sampler))
-
-    def state_dict(self) -> dict:
-        return {"sampler": self.sampler.get_state()}
-
-    def load_state_dict(self, state_dict: dict) -> None:
-        self.sampler.set_state(state_dict["sampler"])
-
-    def shutdown(self) -> None:
-        pass  # nothing runs in the background
 
 
 def _validate(learner: MetaLearner, valid_pairs: dict[str, list[TensorDictBase]], steps: int, lr) -> dict[str, float]:

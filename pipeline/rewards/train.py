@@ -45,7 +45,7 @@ from pipeline.io import write_csv_atomic
 from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, label_pairs, make_teacher, split_episodes
 from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model
 from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
-from pipeline.runs import CHECKPOINTS, checkpoint_frames, logged_rows, open_run, resume, seeded_generator
+from pipeline.runs import CHECKPOINTS, SeededBatches, checkpoint_frames, logged_rows, open_run, resume, seeded_generator
 
 if TYPE_CHECKING:
     from pipeline.config import TrainRewardConfig
@@ -70,32 +70,22 @@ class RewardRun:
     history: list[dict[str, float]]
 
 
-class EpochMinibatches:
+class EpochMinibatches(SeededBatches):
     """The Trainer's data source: the training pairs in shuffled minibatches of ``batch_size``, epoch after epoch.
 
-    Each epoch is one ``randperm`` of the pairs from ``generator``, whose state is the
-    collector's ``state_dict``. Checkpoints fall on epoch ends, before the next permutation is
-    drawn, so a resumed run shuffles as an uninterrupted one.
+    Each epoch is one ``randperm`` of the pairs from ``sampler`` (checkpointed:
+    :class:`~pipeline.runs.SeededBatches`). Checkpoints fall on epoch ends, before the next
+    permutation is drawn, so a resumed run shuffles as an uninterrupted one.
     """
 
-    init_random_frames = 0  # read by Trainer.train: optimise from the first batch
-
-    def __init__(self, pairs: TensorDictBase, batch_size: int, generator: torch.Generator):
-        self.pairs, self.batch_size, self.generator = pairs, batch_size, generator
+    def __init__(self, pairs: TensorDictBase, batch_size: int, sampler: torch.Generator):
+        super().__init__(sampler)
+        self.pairs, self.batch_size = pairs, batch_size
 
     def __iter__(self) -> Iterator[TensorDictBase]:
         while True:
-            for index in torch.randperm(len(self.pairs), generator=self.generator).split(self.batch_size):
+            for index in torch.randperm(len(self.pairs), generator=self.sampler).split(self.batch_size):
                 yield self.pairs[index]
-
-    def state_dict(self) -> dict:
-        return {"generator": self.generator.get_state()}
-
-    def load_state_dict(self, state_dict: dict) -> None:
-        self.generator.set_state(state_dict["generator"])
-
-    def shutdown(self) -> None:
-        pass  # nothing runs in the background
 
 
 def _settings(cfg: TrainRewardConfig) -> dict:
