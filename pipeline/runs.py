@@ -1,13 +1,10 @@
 """A run's folder, shared by every command that trains: its settings, its seeding and its resume point.
 
 Every training command reruns into the same folder to resume, so each checks first that the folder
-holds a run of the same settings, in one of two formats (kept apart because existing run folders hold
-them and resume from them):
-
-* ``rewardpipe train`` (PPO, SAC): ``config.yaml``, the whole resolved config, compared key by key
-  except :data:`RESUMABLE_KEYS` (:func:`check_run_dir`, :func:`write_run_config`);
-* ``train-reward`` and ``pretrain``: ``settings.json``, the job's settings less what may change on
-  resumption (:func:`open_run`).
+holds a run of the same settings: ``config.yaml``, the job's whole config, compared key by key except
+what may change when a run resumes (:func:`check_run_config`). ``rewardpipe train`` (PPO, SAC) checks
+before Hydra writes to the run dir and writes the file once its trainer is built (:func:`check_run_dir`,
+:func:`write_run_config`); ``train-reward`` and ``pretrain`` check and write it first (:func:`open_run`).
 
 The resume point of every one of them (PPO, SAC, pretrain, train-reward) is TorchRL's Trainer checkpoint in
 ``checkpoints/`` (:func:`resume`, :func:`refuse_unsafe_checkpoint`; the reward jobs' architecture and progress
@@ -16,9 +13,8 @@ a run's seed its own stream, so that the pairs drawn do not depend on how many s
 """
 from __future__ import annotations
 
-import json
 import random
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -28,14 +24,14 @@ from torchrl.checkpoint import Checkpoint, CheckpointError, CheckpointRotation
 from torchrl.record.loggers import CSVLogger
 from torchrl.trainers import Trainer
 
-from pipeline.io import read_config_yaml, refuse_pickles, write_bytes_atomic, write_json_atomic
+from pipeline.io import read_config_yaml, refuse_pickles, write_bytes_atomic
 
 __all__ = [
-    "CHECKPOINTS", "SETTINGS", "RESUMABLE_KEYS", "seed_process", "seeded_generator", "open_run", "check_run_dir",
+    "CHECKPOINTS", "RUN_CONFIG", "RESUMABLE_KEYS", "seed_process", "seeded_generator", "check_run_config", "open_run", "check_run_dir",
     "write_run_config", "train_in_run_dir", "refuse_unsafe_checkpoint", "resume", "SeededBatches", "checkpoint_frames", "logged_rows",
 ]
 
-CHECKPOINTS, SETTINGS = "checkpoints", "settings.json"
+CHECKPOINTS, RUN_CONFIG = "checkpoints", "config.yaml"
 RESUMABLE_KEYS = {"progress", "collector.total_frames", "collector.ray_address", "device"}  # may change when a run resumes
 ADDED_KEYS = {"collector.backend": "local", "collector.num_collectors": 1}  # newer than some run dirs: what their runs had
 
@@ -54,18 +50,6 @@ def seeded_generator(seed: int, stream: int) -> torch.Generator:
     return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, stream]).generate_state(1)[0]))
 
 
-def open_run(out: Path, settings: dict) -> None:
-    """Write the run's settings, or check that a run being resumed has the same ones."""
-    path = out / SETTINGS
-    if path.exists():
-        on_disk = json.loads(path.read_text())
-        differing = [f"{key}: {on_disk.get(key)!r} on disk, {value!r} asked" for key, value in settings.items() if on_disk.get(key) != value]
-        if differing:
-            raise ValueError(f"run {out} was started with other settings ({'; '.join(differing)}); pick another out= or delete it")
-        return
-    write_json_atomic(path, settings)
-
-
 def _flat(tree: dict, prefix: str = "") -> dict:
     """``{"a": {"b": 1}}`` -> ``{"a.b": 1}``."""
     flat = {}
@@ -74,30 +58,43 @@ def _flat(tree: dict, prefix: str = "") -> dict:
     return flat
 
 
-def check_run_dir(cfg) -> None:
-    """One-line ``ValueError`` for a run dir whose ``config.yaml`` is unreadable or holds other settings, or
-    whose newest checkpoint holds a pickle.
+def check_run_config(run_dir: str | Path, cfg, resumable: Collection[str], folder_key: str = "run_dir") -> None:
+    """One-line ``ValueError`` if ``run_dir/config.yaml`` is unreadable or holds a run of other settings than ``cfg``.
 
-    The config schemas call it, so a run that cannot resume is refused before Hydra writes to the run dir.
+    Every key is compared but those in ``resumable``; a key newer than the file compares as :data:`ADDED_KEYS`
+    says its runs had. The message names each differing key with both values and the key of the folder.
     """
-    refuse_unsafe_checkpoint(Path(cfg.run_dir) / CHECKPOINTS)
-    path = Path(cfg.run_dir) / "config.yaml"
+    path = Path(run_dir) / RUN_CONFIG
     if not path.exists():
         return
     saved = _flat(OmegaConf.to_container(read_config_yaml(path)))
     current = _flat(OmegaConf.to_container(OmegaConf.structured(cfg)))
-    changed = sorted(k for k in saved.keys() | current.keys() if saved.get(k, ADDED_KEYS.get(k)) != current.get(k))
-    changed = [key for key in changed if key not in RESUMABLE_KEYS]
+    changed = [f"{key}: {saved.get(key, ADDED_KEYS.get(key))!r} on disk, {current.get(key)!r} asked"
+               for key in sorted(saved.keys() | current.keys())
+               if key not in resumable and saved.get(key, ADDED_KEYS.get(key)) != current.get(key)]
     if changed:
-        raise ValueError(
-            f"{cfg.run_dir} holds a run with other settings ({', '.join(changed)}); "
-            "resume it with those or pick another run_dir"
-        )
+        raise ValueError(f"{run_dir} holds a run with other settings ({'; '.join(changed)}); "
+                         f"resume it with those or pick another {folder_key}")
 
 
-def write_run_config(cfg) -> None:
-    """Write the resolved ``config.yaml`` once the trainer is built: a run that cannot resume leaves the old one."""
-    write_bytes_atomic(Path(cfg.run_dir) / "config.yaml", OmegaConf.to_yaml(OmegaConf.structured(cfg)).encode())
+def write_run_config(cfg, run_dir: str | Path | None = None) -> None:
+    """Write ``cfg`` as ``config.yaml`` in ``run_dir`` (default ``cfg.run_dir``), atomically."""
+    run_dir = cfg.run_dir if run_dir is None else run_dir
+    write_bytes_atomic(Path(run_dir) / RUN_CONFIG, OmegaConf.to_yaml(OmegaConf.structured(cfg)).encode())
+
+
+def check_run_dir(cfg) -> None:
+    """``rewardpipe train``'s check of ``cfg.run_dir``: its newest checkpoint holds no pickle, its ``config.yaml``
+    the same settings but :data:`RESUMABLE_KEYS`. The schemas call it, before Hydra writes to the run dir."""
+    refuse_unsafe_checkpoint(Path(cfg.run_dir) / CHECKPOINTS)
+    check_run_config(cfg.run_dir, cfg, RESUMABLE_KEYS)
+
+
+def open_run(out: str | Path, cfg, resumable: Collection[str]) -> None:
+    """A reward job's start in ``out``: check a run being resumed has ``cfg``'s settings but ``resumable``, or write them."""
+    check_run_config(out, cfg, resumable, folder_key="out")
+    if not (Path(out) / RUN_CONFIG).exists():
+        write_run_config(cfg, out)
 
 
 def train_in_run_dir(cfg, make_trainer) -> Trainer:

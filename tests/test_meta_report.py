@@ -19,13 +19,13 @@ ACCURACY = {
 
 @pytest.fixture
 def adapt_runs(tmp_path):
-    """Adapt results of scratch and two pretrain runs (one with settings.json, one without) on one task and prior."""
+    """Adapt results of scratch and two pretrain runs (one with its config.yaml, one without) on one task and prior."""
     inits = {"scratch": "scratch"}
     for name, settings in (("maml", {"algorithm": "maml"}), ("reptile", None)):
         folder = tmp_path / "pretrain" / name
         folder.mkdir(parents=True)
         if settings is not None:
-            (folder / "settings.json").write_text(json.dumps(settings))
+            (folder / "config.yaml").write_text(json.dumps(settings))  # JSON is YAML
         inits[name] = str(folder / "reward_ensemble.safetensors")
     for (init, k), values in ACCURACY.items():
         for seed, accuracy in enumerate(values):
@@ -43,7 +43,7 @@ def test_init_labels_name_the_pretrain_algorithm_or_folder(adapt_runs):
     assert init_label(str(adapt_runs / "pretrain" / "reptile" / "reward_ensemble.safetensors")) == "reptile"  # folder name
     excluding = adapt_runs / "pretrain" / "maml-no-twins"
     excluding.mkdir()
-    (excluding / "settings.json").write_text(json.dumps({"algorithm": "maml", "exclude_tasks": ["drawer-close-v3", "door-open-v3"]}))
+    (excluding / "config.yaml").write_text("algorithm: maml\nexclude_tasks: [drawer-close-v3, door-open-v3]\n")
     assert init_label(str(excluding / "reward_ensemble.safetensors")) == "maml-without-drawer-close-door-open"
 
 

@@ -156,7 +156,7 @@ def test_resume_after_a_kill_equals_an_uninterrupted_run(overrides, dataset_root
 
 def test_resume_with_other_settings_or_architecture_is_refused(dataset_root, tmp_path):
     pretrain_reward_model(_config(dataset_root, tmp_path / "run", outer_steps=2))
-    with pytest.raises(ValueError, match=r"started with other settings \(inner_lr: 0.05 on disk, 0.1 asked\)"):
+    with pytest.raises(ValueError, match=r"holds a run with other settings \(inner_lr: 0.05 on disk, 0.1 asked\)"):
         pretrain_reward_model(_config(dataset_root, tmp_path / "run", inner_lr=0.1))
     with pytest.raises(ValueError, match="has taken 2 outer steps already, outer_steps=1 asked"):
         pretrain_reward_model(_config(dataset_root, tmp_path / "run", outer_steps=1))

@@ -143,7 +143,8 @@ def test_a_run_saved_before_the_backend_keys_resumes_with_the_local_backend_only
         saved.collector.pop(key)
     (tmp_path / "config.yaml").write_text(OmegaConf.to_yaml(saved))
     config(PPO_SMALL, tmp_path)  # the same run
-    with pytest.raises(ConfigError, match=re.escape("holds a run with other settings (collector.backend, collector.num_collectors)")):
+    with pytest.raises(ConfigError, match=re.escape("holds a run with other settings (collector.backend: 'local' on disk, 'ray' asked; "
+                                                  "collector.num_collectors: 1 on disk, 2 asked)")):
         config(PPO_SMALL, tmp_path, *RAY)
 
 

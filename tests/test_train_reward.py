@@ -91,7 +91,7 @@ def test_resume_after_a_kill_equals_an_uninterrupted_run(dataset_root, tmp_path,
 
 def test_resume_with_other_settings_is_refused(dataset_root, tmp_path):
     train_reward_from_scratch(_config(dataset_root, tmp_path / "run", epochs=2))
-    with pytest.raises(ValueError, match=r"started with other settings \(num_train_pairs: 128 on disk, 64 asked\)"):
+    with pytest.raises(ValueError, match=r"holds a run with other settings \(num_train_pairs: 128 on disk, 64 asked\); resume it with those or pick another out$"):
         train_reward_from_scratch(_config(dataset_root, tmp_path / "run", num_train_pairs=64))
     with pytest.raises(ValueError, match="has trained 2 epochs already, epochs=1 asked"):
         train_reward_from_scratch(_config(dataset_root, tmp_path / "run", epochs=1))

@@ -11,7 +11,7 @@ learner is the Trainer's loss module: its ``loss_meta`` has the meta-gradient as
 gradient, so ``DefaultOptimizationStepper`` (backward, ``grad_norm``, the outer optimiser's
 step) is one outer step. Files in ``out``::
 
-    settings.json                       what a resumed run must match (outer_steps may grow)
+    config.yaml                         the run's config: what a resumed run must match (outer_steps may grow)
     queries_train.safetensors           every training task's pairs with the teacher's labels (QueryTable)
     queries_valid_adapt.safetensors     K teacher-labelled pairs per valid task, to adapt on
     queries_valid_heldout.safetensors   oracle-labelled pairs of each valid task's held-out episodes
@@ -113,10 +113,6 @@ def meta_training_tasks(train_tasks: Sequence[str], exclude: Sequence[str] | Non
     if unknown:
         raise ValueError(f"exclude_tasks names {', '.join(unknown)}, not a train task of the set ({', '.join(train_tasks)})")
     return tuple(task for task in train_tasks if task not in (exclude or ()))
-
-
-def _settings(cfg: PretrainConfig) -> dict:
-    return {name: value for name, value in dataclasses.asdict(cfg).items() if name not in _RESUMABLE}
 
 
 def _architecture(cfg: PretrainConfig) -> RewardArchitecture:
@@ -299,7 +295,7 @@ def pretrain_reward_model(cfg: PretrainConfig) -> PretrainRun:
     if steps_taken > cfg.outer_steps:
         raise ValueError(f"run {out} has taken {steps_taken} outer steps already, outer_steps={cfg.outer_steps} asked")
     resuming = steps_taken > 0
-    open_run(out, _settings(cfg))
+    open_run(out, cfg, _RESUMABLE)
     recipe = read_recipe(cfg.dataset_root)
     train_tasks = meta_training_tasks(recipe.train_tasks, cfg.exclude_tasks)
     valid_tasks = recipe.valid_tasks if cfg.valid_every else ()

@@ -3,7 +3,7 @@
 A run is a folder written by ``rewardpipe adapt``, read through its ``result.json`` (task,
 init, method, K, prior, seed, held-out metrics). Its *init* is named by what it adapted:
 ``scratch``, or the ``algorithm`` of the ``rewardpipe pretrain`` run whose
-``reward_ensemble.safetensors`` it started from (that run's ``settings.json``), or else the
+``reward_ensemble.safetensors`` it started from (that run's ``config.yaml``), or else the
 checkpoint's folder name. Runs of one (task, prior, method, init, K) differ by seed: a
 point is their mean ± std (numpy's, ``ddof=0``).
 
@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from pipeline.io import write_bytes_atomic, write_csv_atomic
+from pipeline.io import read_config_yaml, write_bytes_atomic, write_csv_atomic
+from pipeline.runs import RUN_CONFIG
 
 __all__ = ["AdaptPoint", "init_label", "load_adapt_results", "adapt_points", "queries_needed", "queries_saved_rows",
            "report_adaptation"]
@@ -53,15 +54,15 @@ class AdaptPoint:
 
 
 def init_label(init: str, optimizer: str = "sgd") -> str:
-    """``scratch``, the pretrain run's ``algorithm`` (its ``settings.json`` beside the checkpoint) with the training
+    """``scratch``, the pretrain run's ``algorithm`` (its ``config.yaml`` beside the checkpoint) with the training
     tasks it left out (``maml-without-drawer-close-door-open``), or the checkpoint's folder; ``-adam`` appended when
     the run adapted with Adam (``scratch-adam``: the strong from-scratch baseline)."""
     suffix = "" if optimizer == "sgd" else f"-{optimizer}"
     if init == "scratch":
         return init + suffix
-    settings = Path(init).parent / "settings.json"
-    if settings.exists():
-        settings = json.loads(settings.read_text())
+    config = Path(init).parent / RUN_CONFIG
+    if config.exists():
+        settings = read_config_yaml(config)
         algorithm, excluded = settings.get("algorithm"), settings.get("exclude_tasks")
         if algorithm:
             without = f"-without-{'-'.join(task.removesuffix('-v3') for task in excluded)}" if excluded else ""

@@ -6,7 +6,7 @@ the same pairs), the ensemble and Adam, then TorchRL's ``Trainer`` over shuffled
 of the training pairs (:class:`EpochMinibatches`: one Adam step on the Bradley-Terry loss per
 minibatch) and its resume point, as pretrain, PPO and SAC have theirs. Files in ``out``::
 
-    settings.json                what a resumed run must match (only ``epochs`` may grow)
+    config.yaml                  the run's config: what a resumed run must match (only ``epochs`` may grow)
     queries_train.safetensors    training pairs with the teacher's labels (QueryTable)
     queries_heldout.safetensors  pairs of held-out episodes with the oracle's labels (QueryTable)
     checkpoints/                 the resume point (torchrl.checkpoint, newest only): ensemble, Adam, shuffling RNG,
@@ -88,10 +88,6 @@ class EpochMinibatches(SeededBatches):
                 yield self.pairs[index]
 
 
-def _settings(cfg: TrainRewardConfig) -> dict:
-    return {name: value for name, value in dataclasses.asdict(cfg).items() if name not in _RESUMABLE}
-
-
 def _architecture(cfg: TrainRewardConfig) -> RewardArchitecture:
     return RewardArchitecture(hidden_dim=cfg.hidden_dim, num_members=cfg.ensemble_size)
 
@@ -166,7 +162,7 @@ def train_reward_from_scratch(cfg: TrainRewardConfig) -> RewardRun:
             (:class:`~pipeline.data.DatasetError`) or a damaged checkpoint.
     """
     out = Path(cfg.out)
-    open_run(out, _settings(cfg))
+    open_run(out, cfg, _RESUMABLE)
     frames_done = checkpoint_frames(out, _architecture(cfg))
     episodes = load_task_episodes(cfg.dataset_root, cfg.split, cfg.task)
     k = cfg.segment_length
