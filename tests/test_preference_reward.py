@@ -104,19 +104,26 @@ def test_inside_serial_env_workers_share_the_model_and_its_updates():
     torch.testing.assert_close(nxt["next", "reward"], 10 * nxt["observation"][:, :1] + 0.3)
 
 
-def test_inside_parallel_env_workers_each_hold_a_copy_that_updates_do_not_reach():
-    """Why rewardpipe puts the learned reward on top of the batched env: a worker's model is a frozen copy."""
+def test_inside_parallel_env_workers_it_is_refused_with_the_reason(capfd):
+    """A worker's model would be a frozen copy that feedback never updates: the worker refuses to build it."""
     model = HandSet()
-    env = ParallelEnv(2, functools.partial(_reach_under, model))
-    try:
-        td = env.rollout(2, fixed_actions(None))
-        torch.testing.assert_close(td["next", "reward"], 2 * td["observation"][..., :1] + 0.3)
-        with torch.no_grad():
-            model.weight.fill_(10.0)
-        nxt = env.step(fixed_actions(None)(step_mdp(td[:, -1])))
-        torch.testing.assert_close(nxt["next", "reward"], 2 * nxt["observation"][:, :1] + 0.3)  # still the old weight
-    finally:
-        env.close()
+    with pytest.raises(EOFError):  # the worker died while building its env; its reason is on stderr
+        env = ParallelEnv(2, functools.partial(_reach_under, model))
+        try:
+            env.rollout(2, fixed_actions(None))
+        finally:
+            env.close(raise_if_closed=False)
+    err = capfd.readouterr().err
+    assert "RuntimeError: PreferenceReward is stepped inside a ParallelEnv or collector worker" in err
+    assert "TransformedEnv(ParallelEnv(...), PreferenceReward(model))" in err
+
+
+def test_stepped_in_another_process_than_its_owner_it_is_refused(monkeypatch):
+    env = _reach_under(HandSet())
+    env.rollout(1, fixed_actions(None))  # its own process: fine
+    monkeypatch.setattr("transforms.preference_reward.os.getpid", lambda: -1)  # as in a worker it was pickled to
+    with pytest.raises(RuntimeError, match=r"^PreferenceReward is stepped inside a ParallelEnv or collector worker"):
+        env.rollout(1, fixed_actions(None))
 
 
 def test_with_no_env_inside_compose_and_nn_sequential():

@@ -1,6 +1,9 @@
 """PreferenceReward: the learned reward r̂(s, a) of a preference-trained model (report 003)."""
 from __future__ import annotations
 
+import os
+import sys
+
 import torch
 from tensordict import NestedKey, TensorDictBase
 from torch import nn
@@ -9,6 +12,22 @@ from torchrl.envs import EnvBase
 from transforms.reward_relabel import RewardRelabel
 
 __all__ = ["PreferenceReward"]
+
+#: torchrl.envs.batched_envs' worker loops: a ParallelEnv worker builds its env inside one of them
+_WORKER_LOOPS = frozenset({"_run_worker_pipe_shared_mem", "_run_worker_pipe_direct"})
+_IN_WORKER = ("PreferenceReward is stepped inside a ParallelEnv or collector worker, on a copy of the reward model "
+              "that feedback updates never reach; put it on top of the batched env: "
+              "TransformedEnv(ParallelEnv(...), PreferenceReward(model))")
+
+
+def _built_in_parallel_env_worker() -> bool:
+    """Whether a ParallelEnv worker's loop is on the call stack (it is while the worker builds its env)."""
+    frame = sys._getframe()
+    while frame is not None:
+        if frame.f_code.co_name in _WORKER_LOOPS and frame.f_globals.get("__name__") == "torchrl.envs.batched_envs":
+            return True
+        frame = frame.f_back
+    return False
 
 
 class PreferenceReward(RewardRelabel):
@@ -19,8 +38,9 @@ class PreferenceReward(RewardRelabel):
     ``[*B, 1]``). The model is held by reference, not copied: an update of its weights
     (an online feedback session) takes effect at the next step of the running env, and the
     same transform's :meth:`forward` relabels replay-buffer samples with the new weights.
-    Put it on top of a batched env, not inside ``ParallelEnv`` workers, which would get a
-    pickled copy of the model that updates never reach.
+    So it belongs on top of a batched env: inside ``ParallelEnv`` workers (or any process but
+    the one that built it) it would step a pickled copy of the model that updates never reach,
+    and it refuses to, in one line, when attached there or first stepped there.
 
     The affine ``scale``/``loc`` is fixed rather than a running normaliser, so that a
     relabelled buffer and the live env always agree on the reward of a transition.
@@ -66,6 +86,12 @@ class PreferenceReward(RewardRelabel):
         self.reward_model = reward_model
         self.scale, self.loc = float(scale), float(loc)
         self.observation_key, self.action_key = observation_key, action_key
+        self._owner_pid = os.getpid()  # the process whose model training updates
+
+    def set_container(self, container) -> None:
+        if _built_in_parallel_env_worker():
+            raise RuntimeError(_IN_WORKER)
+        super().set_container(container)
 
     @torch.no_grad()
     def learned_reward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -78,6 +104,8 @@ class PreferenceReward(RewardRelabel):
         return self.scale * reward + self.loc
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        if os.getpid() != self._owner_pid:  # a copy sent to another process (an env instance pickled to a worker)
+            raise RuntimeError(_IN_WORKER)
         # r̂(s_t, a_t): the state and action are in the step's input, the reward in its output.
         env_reward = self.keep_env_reward(next_tensordict)
         reward = self.learned_reward(tensordict.get(self.observation_key), tensordict.get(self.action_key))

@@ -5,10 +5,8 @@ from collections.abc import Sequence
 
 import torch
 from tensordict import NestedKey, TensorDictBase
-from torchrl.data import Bounded, TensorSpec, Unbounded
+from torchrl.data import Bounded, Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import ObservationTransform
-from torchrl.envs.transforms.utils import _set_missing_tolerance
-from torchrl.envs.transforms.transforms import _apply_to_composite
 
 __all__ = ["TaskOneHot"]
 
@@ -58,11 +56,15 @@ class TaskOneHot(ObservationTransform):
         return torch.cat([observation, one_hot], dim=-1)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        with _set_missing_tolerance(self, True):
-            return self._call(tensordict_reset)
+        return self._call(tensordict_reset)
 
-    @_apply_to_composite
-    def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        for in_key, out_key in zip(self.in_keys, self.out_keys):
+            observation_spec[out_key] = self._extended(observation_spec[in_key])
+        return observation_spec
+
+    def _extended(self, observation_spec: TensorSpec) -> TensorSpec:
+        """The spec of one observation with the id appended: bounds 0 and 1 on the id's entries."""
         batch = observation_spec.shape[:-1]
         shape = (*observation_spec.shape[:-1], observation_spec.shape[-1] + self.num_tasks)
         kwargs = dict(device=observation_spec.device, dtype=observation_spec.dtype)
