@@ -13,11 +13,15 @@ compares the two:
 
     python benchmarks/plain_sac.py --task door-close-v3 --total-frames 30000 --seed 1 --run-dir runs/plain-sac/door-close-v3/seed1
 
-The last line is one JSON object: the run's final training and evaluation success, and frames/s.
+Every ``--checkpoint-every`` frames it saves ``run_dir/checkpoint.pt`` (networks, optimisers, temperature, replay
+buffer, counters, torch's RNG; written atomically, read back with ``weights_only=True``), and the same command resumes
+from it (``--total-frames`` may grow): envs restart with new episodes, as rewardpipe's do, and log rows after the
+checkpoint are dropped. The last line is one JSON object: the run's final training and evaluation success, and frames/s.
 """
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import time
 from pathlib import Path
@@ -28,8 +32,11 @@ import yaml
 from torch import nn
 
 from pipeline.envs import make_gym_env
+from pipeline.io import write_bytes_atomic
 
 EVAL_SEED_OFFSET = 10_000  # as rewardpipe's: evaluation envs draw other goals than the training envs
+CHECKPOINT = "checkpoint.pt"
+RESUMABLE = ("total_frames",)  # may differ between a run and its resumption
 
 
 def mlp(sizes: list[int]) -> nn.Sequential:
@@ -76,6 +83,20 @@ class PlainSAC:
         self.q_optim = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=lr)
         self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=lr)
         self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=lr)
+
+    def modules(self) -> dict:
+        """What a checkpoint holds of the learner: networks, targets, temperature and optimisers."""
+        return {"actor": self.actor, "q1": self.q1, "q2": self.q2, "q1_target": self.q1_target, "q2_target": self.q2_target,
+                "q_optim": self.q_optim, "actor_optim": self.actor_optim, "alpha_optim": self.alpha_optim}
+
+    def state_dict(self) -> dict:
+        return {"log_alpha": self.log_alpha.detach().clone(), **{name: part.state_dict() for name, part in self.modules().items()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        for name, part in self.modules().items():
+            part.load_state_dict(state[name])
 
     def update(self, o: torch.Tensor, a: torch.Tensor, r: torch.Tensor, o2: torch.Tensor) -> None:
         """One update on a minibatch of transitions (Meta-World never terminates: every target bootstraps)."""
@@ -145,6 +166,12 @@ class ScalarLog:
         with path.open("a") as file:
             file.write(f"{frames},{value}\n")
 
+    def drop_after(self, frames: int) -> None:
+        """Remove the rows logged after ``frames`` (by a run killed after its last checkpoint)."""
+        for path in self.root.rglob("*.csv"):
+            rows = path.read_text().splitlines(keepends=True)
+            write_bytes_atomic(path, "".join(row for row in rows if int(row.split(",", 1)[0]) <= frames).encode())
+
 
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -167,6 +194,7 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--update-order", choices=("sequential", "joint"), default="sequential")  # (rewardpipe: joint)
     parser.add_argument("--eval-every", type=int, default=2500)                       # eval.every_frames
     parser.add_argument("--eval-episodes", type=int, default=4)                       # eval.num_episodes
+    parser.add_argument("--checkpoint-every", type=int, default=10_000)               # checkpoint.every_frames
     parser.add_argument("--run-dir", type=Path, required=True)
     return parser
 
@@ -180,11 +208,17 @@ def train(args: argparse.Namespace) -> dict:
     np.random.seed(args.seed)
     torch.set_num_threads(1)
     args.run_dir.mkdir(parents=True, exist_ok=True)
-    if (args.run_dir / "logs").exists():
-        raise ValueError(f"--run-dir {args.run_dir} holds a run already (this loop does not resume)")
     config = {"name": "plain-sac" + ("" if args.alpha_loss == "cleanrl" else "-log-alpha"), "seed": args.seed, "env": {"task": args.task}} | {
         key: (str(value) if isinstance(value, Path) else value) for key, value in vars(args).items()}
-    (args.run_dir / "config.yaml").write_text(yaml.safe_dump(config))
+    checkpoint = args.run_dir / CHECKPOINT
+    if checkpoint.exists():
+        saved = yaml.safe_load((args.run_dir / "config.yaml").read_text())
+        changed = [key for key in saved.keys() | config.keys() if key not in RESUMABLE and saved.get(key) != config.get(key)]
+        if changed:
+            raise ValueError(f"--run-dir {args.run_dir} holds a run with other settings ({', '.join(sorted(changed))})")
+    elif (args.run_dir / "logs").exists():
+        raise ValueError(f"--run-dir {args.run_dir} holds a run without a checkpoint to resume from")
+    write_bytes_atomic(args.run_dir / "config.yaml", yaml.safe_dump(config).encode())
     log = ScalarLog(args.run_dir)
 
     envs = [make_gym_env(args.task, args.seed) for _ in range(args.num_envs)]
@@ -196,11 +230,20 @@ def train(args: argparse.Namespace) -> dict:
                    args.update_order)
     buffer = {name: torch.zeros(args.buffer_size, size) for name, size in
               (("obs", obs_dim), ("action", act_dim), ("reward", 1), ("next_obs", obs_dim))}
-    stored, cursor = 0, 0
+    counters = {"stored": 0, "cursor": 0, "frames": 0, "next_eval": args.eval_every, "updates_due": 0.0}
+    if checkpoint.exists():  # the resume point: learner, buffer, counters, torch's RNG; envs start new episodes
+        state = torch.load(checkpoint, weights_only=True)
+        sac.load_state_dict(state["sac"])
+        for name, tensor in state["buffer"].items():
+            buffer[name].copy_(tensor)
+        counters = state["counters"]
+        torch.set_rng_state(state["torch_rng"])
+        log.drop_after(counters["frames"])
+    stored, cursor, frames, next_eval, updates_due = (counters[k] for k in ("stored", "cursor", "frames", "next_eval", "updates_due"))
 
-    observations = [env.reset(seed=args.seed + i)[0] for i, env in enumerate(envs)]
+    observations = [env.reset(seed=args.seed + i + frames)[0] for i, env in enumerate(envs)]
     episode_return, episode_success = np.zeros(args.num_envs), np.zeros(args.num_envs)
-    frames, next_eval, updates_due, start = 0, args.eval_every, 0.0, time.perf_counter()
+    start, start_frames, next_checkpoint = time.perf_counter(), frames, frames + args.checkpoint_every
     last_success, last_eval = float("nan"), float("nan")
     while frames < args.total_frames:
         ended_returns, ended_successes = [], []
@@ -240,10 +283,16 @@ def train(args: argparse.Namespace) -> dict:
             last_eval, eval_return = evaluate(sac.actor, eval_envs)
             log("eval/success_rate", frames, last_eval)
             log("eval/return", frames, eval_return)
-            print(f"frames {frames}: train success {last_success:.2f}, eval success {last_eval:.2f}, "
-                  f"eval return {eval_return:.0f}, {frames / (time.perf_counter() - start):.0f} frames/s", flush=True)
-    return {"task": args.task, "seed": args.seed, "frames": frames, "train_success": last_success,
-            "eval_success": last_eval, "frames_per_s": round(frames / (time.perf_counter() - start), 1)}
+            print(f"frames {frames}: train success {last_success:.2f}, eval success {last_eval:.2f}, eval return "
+                  f"{eval_return:.0f}, {(frames - start_frames) / (time.perf_counter() - start):.0f} frames/s", flush=True)
+        if frames >= next_checkpoint or frames >= args.total_frames:
+            next_checkpoint = frames + args.checkpoint_every
+            counters = {"stored": stored, "cursor": cursor, "frames": frames, "next_eval": next_eval, "updates_due": updates_due}
+            data = io.BytesIO()
+            torch.save({"sac": sac.state_dict(), "buffer": buffer, "counters": counters, "torch_rng": torch.get_rng_state()}, data)
+            write_bytes_atomic(checkpoint, data.getvalue())
+    return {"task": args.task, "seed": args.seed, "frames": frames, "train_success": last_success, "eval_success": last_eval,
+            "frames_per_s": round((frames - start_frames) / max(time.perf_counter() - start, 1e-9), 1)}
 
 
 if __name__ == "__main__":
