@@ -43,6 +43,9 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--epochs", type=int, default=50)
     parser.add_argument("--segment-length", type=int, default=25)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--pooled", action=argparse.BooleanOptionalAction, default=True,
+                        help="also the 'all' and 'all-but' sources (each trains on 10x the pairs: most of the run's time)")
+    parser.add_argument("--num-threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--out", required=True)
     return parser.parse_args()
 
@@ -64,13 +67,15 @@ def labelled_segments(root: str, split: str, task: str, num_pairs: int, k: int, 
 
 def main() -> None:
     args = parse_args()
+    torch.set_num_threads(args.num_threads)
     recipe = read_recipe(args.root)
     targets = args.targets or list(recipe.valid_tasks)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     sources = {task: [task] for task in recipe.train_tasks}
-    sources["all"] = list(recipe.train_tasks)
-    sources["all-but"] = [task for task in recipe.train_tasks if task not in args.exclude]
+    if args.pooled:
+        sources["all"] = list(recipe.train_tasks)
+        sources["all-but"] = [task for task in recipe.train_tasks if task not in args.exclude]
     rows = []
     for seed in args.seeds:
         heldout = {task: labelled_segments(args.root, "valid", task, args.heldout_pairs, args.segment_length, seed, True)
