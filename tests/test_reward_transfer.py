@@ -1,4 +1,4 @@
-"""scripts/reward_transfer.py: the source x target accuracy matrix, its pooled sources, its files."""
+"""scripts/reward_transfer.py and label_features.py: the source x target accuracy matrix, its pooled sources, its files; feature agreement."""
 import csv
 import importlib.util
 import json
@@ -52,3 +52,17 @@ def test_matrix_has_every_source_target_and_seed_and_pools_as_named(transfer, da
 
 def test_task_streams_are_stable_and_distinct(transfer):
     assert transfer.task_stream("reach-v3") == transfer.task_stream("reach-v3") != transfer.task_stream("push-v3")
+
+
+def test_label_features_score_each_rule_against_the_labels():
+    spec = importlib.util.spec_from_file_location("label_features", SCRIPT.with_name("label_features.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    import torch
+
+    observation = torch.zeros(4, 2, 3, 39)
+    observation[:, 0, :, 1] = 1.0  # segment 0 is further forward in every pair
+    observation[:, 1, :, 2] = 1.0  # segment 1 is higher in every pair
+    label = torch.tensor([1, 1, 1, 0])  # segment 0 preferred in 3 of 4 pairs
+    scores = module.feature_agreement(observation, label)
+    assert scores["hand_y"] == 0.75 and scores["hand_z"] == 0.25 and scores["hand_x"] == 0.25  # ties prefer segment 1
