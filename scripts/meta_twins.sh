@@ -4,7 +4,7 @@
 # 1. MAML pre-trained on all training tasks of the set, and on all but the twins (the CPU recipe of
 #    scripts/meta_experiments.sh: 550 outer steps of 5 tasks x 32 + 32 pairs);
 # 2. each init and fresh weights adapted to the twins' test tasks and lever-pull-v3 (no twin) from
-#    K = 10, 25, 50, 100 disagreement-chosen queries, no prior data, seeds 0, 1, 2
+#    K = 10, 25, 50, 100 disagreement-chosen queries (KS=...), no prior data, seeds 0, 1, 2 (INITS=... for some)
 #    (result.json holds the held-out accuracy before and after adaptation);
 # 3. the accuracy against K per init (plot-adapt).
 #   SET=data/preference_sets/seed0-goals5 bash scripts/meta_twins.sh
@@ -19,9 +19,9 @@ PRETRAIN="dataset_root=$SET support_pairs=32 query_pairs=32 tasks_per_step=5 val
 $RP pretrain $PRETRAIN out=$OUT/pretrain/maml-all
 $RP pretrain $PRETRAIN 'exclude_tasks=[drawer-close-v3,door-open-v3]' out=$OUT/pretrain/maml-no-twins
 
-for init in scratch maml-all maml-no-twins; do
+for init in ${INITS:-scratch maml-all maml-no-twins}; do
   checkpoint=$([ $init = scratch ] && echo scratch || echo $OUT/pretrain/$init/reward_ensemble.safetensors)
-  $RP adapt -m dataset_root=$SET init=$checkpoint task=$TASKS num_queries=10,25,50,100 prior=none seed=0,1,2 \
+  $RP adapt -m dataset_root=$SET init=$checkpoint task=$TASKS num_queries=${KS:-10,25,50,100} prior=none seed=0,1,2 \
       "out=$OUT/adapt/\${task}/$init/\${method}-K\${num_queries}-\${prior}-seed\${seed}" hydra.sweep.dir=$OUT/adapt-multirun/$init
 done
 $RP plot-adapt "runs_glob=$OUT/adapt/**" out=$OUT/figures
