@@ -126,7 +126,7 @@ class PreferenceSetRecipe:
         >>> recipe.episodes_per_goal("train"), recipe.episodes_per_goal("valid_prior")
         (52, 1)
         >>> [len(recipe.tasks(split)) * recipe.num_goals for split in SPLITS]
-        [250, 100, 100]
+        [250, 125, 125]
         >>> PreferenceSetRecipe(valid_tasks=("reach-v3",))
         Traceback (most recent call last):
         ...
