@@ -59,7 +59,7 @@ def labelled_segments(root: str, split: str, task: str, num_pairs: int, k: int, 
     """Oracle-labelled pairs of one task: from its held-out episodes (targets) or all of them (sources)."""
     episodes = load_task_episodes(root, split, task)
     generator = seeded_generator(seed, task_stream(task))
-    train_index, heldout_index = split_episodes(len(episodes), 0.2, generator)
+    _, heldout_index = split_episodes(len(episodes), 0.2, generator)
     index = heldout_index if heldout else torch.arange(len(episodes))
     table = label_pairs(episodes, index, num_pairs, k, make_teacher("oracle"), task, generator)
     return gather_segments(episodes, table.rows, k)
