@@ -31,7 +31,8 @@ import numpy as np
 import torch
 from common import CLOCKS
 
-from pipeline.data.preference_sets import SPLITS, HS22_POLICY_MIX, PreferenceSetRecipe, build_preference_set, goal_shard_seed
+from pipeline.data.preference_sets import SPLITS, HS22_POLICY_MIX, PreferenceSetRecipe, goal_shard_seed
+from pipeline.data.set_build import build_preference_set
 from pipeline.envs import ACTION_DIM, GOAL_SLICE, NUM_GOALS, TASKS, goal_positions, make_gym_env
 from pipeline.experts import expert_policy_class
 

@@ -78,7 +78,7 @@ def _run_train(cfg) -> None:
 
 
 def _run_dataset(cfg) -> None:
-    from pipeline.data.preference_sets import build_preference_set
+    from pipeline.data.set_build import build_preference_set
 
     summary = build_preference_set(cfg.root, cfg.recipe(), cfg.num_workers, cfg.backend, cfg.ray_address, cfg.progress)
     print(f"preference set {summary.root}: collected {summary.shards_built} of {summary.shards_total} goal shards "

@@ -27,7 +27,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from pipeline.io import read_config_yaml, write_bytes_atomic, write_csv_atomic
 
-__all__ = ["Run", "Comparison", "read_scalars", "load_runs", "group_runs", "mean_curve", "window_mean", "check_windows", "check_baseline", "welch_p", "save_figure", "compare_runs"]
+__all__ = ["Run", "Comparison", "read_scalars", "load_runs", "group_runs", "mean_curve", "window_mean", "check_windows", "check_baseline", "welch_p", "save_figure", "compare_runs", "preflight"]
 
 _ABSENT = object()  # OmegaConf.select's answer for a key the config does not have
 
@@ -334,3 +334,8 @@ def compare_runs(
     rows = _window_rows(groups, group_by, metrics, windows, baseline)
     files.append(write_csv_atomic(out / "table.csv", rows))
     return Comparison(files, rows, _markdown(rows, group_by, metrics, windows))
+
+
+def preflight(cfg) -> None:
+    """``rewardpipe plot``'s check before any figure is drawn: every run loads and the baseline is one of their variants."""
+    check_baseline(cfg.baseline, group_runs(load_runs(cfg.runs, cfg.runs_glob, group_by=cfg.group_by, metrics=cfg.metrics)))

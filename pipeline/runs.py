@@ -25,9 +25,10 @@ from torchrl.record.loggers import CSVLogger
 from torchrl.trainers import Trainer
 
 from pipeline.io import read_config_yaml, refuse_pickles, write_bytes_atomic
+from pipeline.resources import check_memory
 
 __all__ = [
-    "CHECKPOINTS", "RUN_CONFIG", "RESUMABLE_KEYS", "seed_process", "seeded_generator", "check_run_config", "open_run", "check_run_dir",
+    "CHECKPOINTS", "RUN_CONFIG", "RESUMABLE_KEYS", "seed_process", "seeded_generator", "check_run_config", "open_run", "check_run_dir", "check_training_run",
     "write_run_config", "train_in_run_dir", "refuse_unsafe_checkpoint", "resume", "SeededBatches", "checkpoint_frames", "logged_rows",
 ]
 
@@ -88,6 +89,14 @@ def check_run_dir(cfg) -> None:
     the same settings but :data:`RESUMABLE_KEYS`. The schemas call it, before Hydra writes to the run dir."""
     refuse_unsafe_checkpoint(Path(cfg.run_dir) / CHECKPOINTS)
     check_run_config(cfg.run_dir, cfg, RESUMABLE_KEYS)
+
+
+def check_training_run(cfg, memory_bytes: int, **sizes) -> None:
+    """``rewardpipe train``'s preflight (PPO's, SAC's): the run's memory estimate fits this machine, its run dir
+    can be resumed (:func:`check_run_dir`)."""
+    check_memory(memory_bytes, {"env.num_envs": cfg.env.num_envs, "eval.num_episodes": cfg.eval.num_episodes,
+                                "collector.frames_per_batch": cfg.collector.frames_per_batch, **sizes})
+    check_run_dir(cfg)
 
 
 def open_run(out: str | Path, cfg, resumable: Collection[str]) -> None:

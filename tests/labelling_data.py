@@ -6,7 +6,8 @@ import urllib.request
 
 import torch
 
-from pipeline.data.preference_sets import PreferenceSetRecipe, build_preference_set, load_task_episodes
+from pipeline.data.preference_sets import PreferenceSetRecipe, load_task_episodes
+from pipeline.data.set_build import build_preference_set
 from pipeline.labelling.server import TOKEN_HEADER
 from pipeline.preferences import QueryTable, sample_pairs
 

@@ -9,7 +9,7 @@ from torch import nn
 
 from pipeline.cli import main
 from pipeline.config import AdaptConfig
-from pipeline.data.preference_sets import PreferenceSetRecipe, build_preference_set
+from pipeline.data import PreferenceSetRecipe, build_preference_set
 from pipeline.meta.adaptation import adapt_reward_model
 from pipeline.preferences import QueryTable
 from pipeline.preferences.query_selection import query_scores, select_queries

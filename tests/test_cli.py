@@ -59,12 +59,12 @@ def test_multirun_seed_sweep(tmp_path):
 
 
 def test_each_combination_is_preflighted_once_and_the_job_does_not_repeat_it(tmp_path, monkeypatch):
-    """The disk checks (a schema's ``preflight``) run in the command-line check, not again in the job."""
+    """The disk checks (the job module's ``preflight``) run in the command-line check, not again in the job."""
     from pipeline import cli
-    from pipeline.config import CollectConfig
+    from pipeline.data import collect
 
     calls, jobs = [], []
-    monkeypatch.setattr(CollectConfig, "preflight", lambda cfg: calls.append(cfg.seed))
+    monkeypatch.setattr(collect, "preflight", lambda cfg: calls.append(cfg.seed))
     monkeypatch.setitem(cli.COMMANDS, "collect", lambda cfg: jobs.append(cfg.seed))
     monkeypatch.chdir(tmp_path)
     assert main(["collect", "-m", "task=reach-v3", "seed=3,4", "policy_mix.expert=1", f"out={tmp_path}/d${{seed}}"]) in (0, None)

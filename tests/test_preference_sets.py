@@ -9,12 +9,11 @@ import pytest
 import torch
 
 import pipeline.data.collect as collect_module
-import pipeline.data.preference_sets as sets_module
+import pipeline.data.set_build as build_module
 from pipeline.cli import main
-from pipeline.data import DatasetError, load_episodes
+from pipeline.data import DatasetError, build_preference_set, load_episodes
 from pipeline.data.preference_sets import (
     PreferenceSetRecipe,
-    build_preference_set,
     goal_shard_path,
     goal_shard_seed,
     load_task_episodes,
@@ -95,7 +94,7 @@ def test_recipe_checks():
 
 def test_resume_after_a_kill_collects_only_unfinished_shards(reference, tmp_path, monkeypatch):
     root = tmp_path / "killed"
-    real_collect = sets_module.collect_episodes
+    real_collect = build_module.collect_episodes
     calls = []
 
     def collect_then_die(out, *args, **kwargs):
@@ -104,10 +103,10 @@ def test_resume_after_a_kill_collects_only_unfinished_shards(reference, tmp_path
             raise KeyboardInterrupt  # killed while collecting the third goal shard
         return real_collect(out, *args, **kwargs)
 
-    monkeypatch.setattr(sets_module, "collect_episodes", collect_then_die)
+    monkeypatch.setattr(build_module, "collect_episodes", collect_then_die)
     with pytest.raises(KeyboardInterrupt):
         build_preference_set(root, RECIPE, progress=False)
-    monkeypatch.setattr(sets_module, "collect_episodes", real_collect)
+    monkeypatch.setattr(build_module, "collect_episodes", real_collect)
     resumed = build_preference_set(root, RECIPE, progress=False)
     assert resumed.shards_built == 4 and resumed.repaired == []
     _assert_same_set(root, reference[0])
@@ -150,14 +149,14 @@ def test_other_recipe_is_refused_before_work(reference):
 
 
 def test_failed_shards_do_not_stop_the_others(tmp_path, monkeypatch):
-    real_collect = sets_module.collect_episodes
+    real_collect = build_module.collect_episodes
 
     def fail_on_goal_0(out, task, *args, **kwargs):
         if out.name == "goal_00" and task == "drawer-open-v3":
             raise RuntimeError("simulated crash")
         return real_collect(out, task, *args, **kwargs)
 
-    monkeypatch.setattr(sets_module, "collect_episodes", fail_on_goal_0)
+    monkeypatch.setattr(build_module, "collect_episodes", fail_on_goal_0)
     with pytest.raises(DatasetError, match=r"2 of 6 goal shards failed \(4 done\); first: .*goal_00: RuntimeError: simulated crash"):
         build_preference_set(tmp_path / "partly", RECIPE, progress=False)
     assert load_task_episodes(tmp_path / "partly", "train", "reach-v3").batch_size == (6, STEPS)

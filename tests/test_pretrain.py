@@ -13,9 +13,10 @@ from torchrl.trainers import Trainer
 import pipeline.meta.pretrain as pretrain_module
 from pipeline.cli import main
 from pipeline.config import PretrainConfig
-from pipeline.data.preference_sets import SET_SCHEMA, PreferenceSetRecipe, build_preference_set
+from pipeline.data import PreferenceSetRecipe, build_preference_set
+from pipeline.data.preference_sets import SET_SCHEMA
 from pipeline.io import load_safetensors
-from pipeline.meta.pretrain import INNER_LRS_SCHEMA, pretrain_reward_model
+from pipeline.meta.pretrain import INNER_LRS_SCHEMA, preflight, pretrain_reward_model
 from pipeline.preferences import QueryTable
 from pipeline.rewards import RewardEnsemble
 
@@ -100,9 +101,9 @@ def test_excluded_tasks_are_left_out_of_meta_training(dataset_root, tmp_path):
                                         valid_every=0))
     assert run.train_queries.tasks == ("reach-v3", "push-v3") and len(run.train_queries) == 2 * 40
     with pytest.raises(ValueError, match=r"^exclude_tasks names drawer-open-v3, not a train task of the set \(reach-v3, push-v3, door-open-v3\)$"):
-        _config(dataset_root, tmp_path / "bad", exclude_tasks=["drawer-open-v3"]).preflight()
+        preflight(_config(dataset_root, tmp_path / "bad", exclude_tasks=["drawer-open-v3"]))
     with pytest.raises(ValueError, match="tasks_per_step=2 exceeds the 1 train tasks"):
-        _config(dataset_root, tmp_path / "bad", exclude_tasks=["door-open-v3", "push-v3"]).preflight()
+        preflight(_config(dataset_root, tmp_path / "bad", exclude_tasks=["door-open-v3", "push-v3"]))
 
 
 def test_meta_batches_are_distinct_tasks_with_disjoint_support_and_query(dataset_root, tmp_path):

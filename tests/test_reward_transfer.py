@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.data.preference_sets import PreferenceSetRecipe, build_preference_set
+from pipeline.data import PreferenceSetRecipe, build_preference_set
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "reward_transfer.py"
 

@@ -177,7 +177,7 @@ def narrow_reward_model(tmp_path_factory) -> Path:
         (["+experiment=sac_pebble", "feedback.teacher=humans"], "got 'humans'"),
         (["+experiment=sac_pebble", "feedback.update=adapt"], "feedback.update=adapt adapts a meta-init: set reward.preference.path"),
         (["learner=sac", "feedback.budget=10"], "feedback.budget=10 needs reward.kind=preference"),
-        (["reward.kind=preference"], "reward.kind=preference is SAC's"),
+        (["reward.kind=preference"], "reward.kind must be one of env, subgoal, got 'preference'; rewardpipe train learner=sac"),
         (["+experiment=sac_pebble", "feedback.unsupervised_frames=1000"], "feedback.start_frame=2000 falls in the unsupervised phase"),
     ],
 )

@@ -19,11 +19,13 @@ from pipeline.data import build_preference_set, collect_episodes, load_episodes,
 from pipeline.data.preference_sets import goal_shard_path, read_recipe
 from pipeline.io import UnsafeFileError, refuse_pickles
 from pipeline.labelling.answers import AnswerLog, read_answers
+from pipeline.meta import pretrain
 from pipeline.meta.pretrain import pretrain_reward_model
 from pipeline.planners import SequenceModel
 from pipeline.planners.build import demonstrations
 from pipeline.preferences import QueryTable
 from pipeline.rewards import RewardEnsemble
+from pipeline.rewards import train as train_reward
 from pipeline.rewards.train import train_reward_from_scratch
 from pipeline.rl import make_ppo_trainer, train_ppo
 from pipeline.rl.sac import make_sac_trainer, train_sac
@@ -268,7 +270,7 @@ def test_pretrain_does_not_resume_from_a_poisoned_checkpoint(preference_set, tmp
     longer = config(3)
     bad = poison_memmap(_component(tmp_path / "meta", "loss_module") / "state", marker)
     before = snapshot(tmp_path / "meta")
-    for resume in (lambda steps: config(steps).preflight(), lambda _: pretrain_reward_model(longer)):  # preflight, then resume's own
+    for resume in (lambda steps: pretrain.preflight(config(steps)), lambda _: pretrain_reward_model(longer)):  # preflight, then resume's own
         with pytest.raises(UnsafeFileError) as error:
             resume(3)
         assert f"{bad} is a pickle" in one_line(error)
@@ -286,7 +288,7 @@ def test_train_reward_does_not_resume_from_a_poisoned_checkpoint(preference_set,
     longer = config(2)
     bad = poison_memmap(_component(tmp_path / "reward", "loss_module") / "state", marker)
     before = snapshot(tmp_path / "reward")
-    for resume in (lambda epochs: config(epochs).preflight(), lambda _: train_reward_from_scratch(longer)):  # preflight, then the run's own
+    for resume in (lambda epochs: train_reward.preflight(config(epochs)), lambda _: train_reward_from_scratch(longer)):  # preflight, then the run's own
         with pytest.raises(UnsafeFileError) as error:
             resume(2)
         assert f"{bad} is a pickle" in one_line(error)

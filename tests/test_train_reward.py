@@ -9,7 +9,7 @@ import torch
 import pipeline.rewards.train as train_module
 from pipeline.cli import main
 from pipeline.config import TrainRewardConfig
-from pipeline.data.preference_sets import PreferenceSetRecipe, build_preference_set
+from pipeline.data import PreferenceSetRecipe, build_preference_set
 from pipeline.preferences import QueryTable
 from pipeline.rewards import RewardEnsemble
 from pipeline.rewards.train import train_reward_from_scratch

@@ -1,13 +1,16 @@
-"""Schemas of the Hydra configs: types from the dataclasses, ranges in ``__post_init__``, disk in ``preflight``.
+"""Schemas of the Hydra configs: types from the dataclasses, ranges in ``__post_init__``.
 
 The values and their comments live in ``configs/<command>.yaml``; each YAML names its schema in
 its defaults list, so Hydra refuses unknown keys and wrong types. :func:`to_config` turns the
 composed config into the dataclass, which checks ranges and cross-section rules (asking each
-rule's owner: a transform, a hook, a builder); with ``preflight=True`` it also runs the schema's
-``preflight``, the checks that read disk (datasets' metadata, checkpoints, run dirs) or estimate
-memory, once per job, before the job starts (``rewardpipe`` does so for every sweep combination).
+rule's owner: a transform, a hook, a builder); with ``preflight=True`` it also runs the
+``preflight(cfg)`` of the schema's ``job`` module, the checks that read disk (datasets' metadata,
+checkpoints, run dirs) or estimate memory, once per job, before the job starts (``rewardpipe``
+does so for every sweep combination). The schemas import no job module.
 """
 from __future__ import annotations
+
+import importlib
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
@@ -37,7 +40,7 @@ def register_schemas() -> None:
 
 
 def to_config(command: str, cfg: DictConfig, preflight: bool = False):
-    """The composed config of ``command`` as its checked dataclass (``hydra`` key dropped); ``preflight``: and its disk checks."""
+    """The composed config of ``command`` as its checked dataclass (``hydra`` key dropped); ``preflight``: and its job's disk checks."""
     cfg = cfg.copy()
     OmegaConf.set_struct(cfg, False)
     cfg.pop("hydra", None)
@@ -45,7 +48,7 @@ def to_config(command: str, cfg: DictConfig, preflight: bool = False):
     check_numbers(OmegaConf.to_container(merged, resolve=True, throw_on_missing=False))
     checked = OmegaConf.to_object(merged)
     if preflight:
-        checked.preflight()
+        importlib.import_module(checked.job).preflight(checked)
     return checked
 
 

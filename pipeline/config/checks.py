@@ -1,11 +1,8 @@
-"""The schemas' shared checks: ranges, choices, the whole-config number check, and the preflight estimates."""
+"""The schemas' shared checks: ranges, choices, and the whole-config number check."""
 from __future__ import annotations
 
 import math
-import os
-import shutil
 from contextlib import contextmanager
-from pathlib import Path
 
 
 def at_least(name: str, value, low) -> None:
@@ -54,60 +51,3 @@ def check_numbers(value, key: str = "") -> None:
         raise ValueError(f"{key} must be an integer in [0, 2**63), got {value}")
     elif isinstance(value, float) and not math.isfinite(value):
         raise ValueError(f"{key} must be a finite number, got {value}")
-
-
-def _gib(size: int) -> str:
-    return f"{size / 2**30:.1f} GiB"
-
-
-def _sizes(sizes: dict) -> str:
-    return ", ".join(f"{key}={value}" for key, value in sizes.items())
-
-
-def check_memory(needed: int, sizes: dict) -> None:
-    """One line before any work when ``sizes`` need more memory (their owner's estimate) than this machine has."""
-    total = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    if needed > total:
-        raise ValueError(f"{_sizes(sizes)} need about {_gib(needed)} of memory (estimated), this machine has {_gib(total)}")
-
-
-def check_disk(needed: int, out: str, sizes: dict) -> None:
-    """One line before any work when a dataset of ``needed`` bytes does not fit where ``out`` is (what it holds counts as free)."""
-    path = Path(out).absolute()
-    held = sum(file.stat().st_size for file in path.rglob("*") if file.is_file()) if path.is_dir() else 0
-    while not path.exists():
-        path = path.parent
-    free = shutil.disk_usage(path).free + held
-    if needed > free:
-        raise ValueError(f"{_sizes(sizes)} need about {_gib(needed)} of disk (estimated), {out} has {_gib(free)} free")
-
-
-def check_preference_data(root: str, splits, tasks, segment_length: int | None = None, recipe=None):
-    """The recipe of the preference set at ``root``, after checking that each split holds ``tasks``, complete.
-
-    Reads the set's metadata and walks its folders (no shard is mapped): a set still being built,
-    one holding a pickle, or one whose episodes are shorter than ``segment_length`` fails here,
-    before any work. Returns the recipe (``recipe``: one the caller has read already).
-    """
-    from pipeline.data.episodes import read_metadata
-    from pipeline.data.preference_sets import DatasetError, goal_shard_path, read_recipe
-    from pipeline.io import refuse_pickles
-
-    recipe = read_recipe(root) if recipe is None else recipe
-    for split in splits:
-        for task in tasks:
-            if task not in recipe.tasks(split):
-                known = ", ".join(recipe.tasks(split)) or "none"
-                raise DatasetError(f"preference set {root} has no {split} task {task!r}; its {split} tasks: {known}")
-    if segment_length is not None and segment_length > recipe.max_episode_steps:
-        raise ValueError(f"segment_length={segment_length} is longer than the episodes of {root} "
-                         f"({recipe.max_episode_steps} steps)")
-    for split in splits:
-        for task in tasks:
-            for goal in range(recipe.num_goals):
-                path = goal_shard_path(root, split, task, goal)
-                if not (path / "metadata.json").exists() or not read_metadata(path).get("complete"):
-                    raise DatasetError(f"preference set {root} has no complete {split} data for {task} yet ({path} is "
-                                       f"missing or unfinished); run `rewardpipe dataset root={root}` to build it")
-                refuse_pickles(path)
-    return recipe

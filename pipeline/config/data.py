@@ -2,11 +2,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional
+from typing import ClassVar, Dict, List, Optional
 
 from omegaconf import MISSING
 
-from pipeline.config.checks import at_least, check_disk, check_memory, in_unit_interval
+from pipeline.config.checks import at_least, in_unit_interval
 from pipeline.envs import NUM_GOALS, check_episode_steps, check_task
 
 __all__ = ["CollectConfig", "DatasetConfig"]
@@ -15,6 +15,8 @@ __all__ = ["CollectConfig", "DatasetConfig"]
 @dataclass
 class CollectConfig:
     """``rewardpipe collect`` (configs/collect.yaml)."""
+
+    job: ClassVar[str] = "pipeline.data.collect"
 
     task: str = MISSING
     seed: int = MISSING
@@ -43,22 +45,12 @@ class CollectConfig:
             raise ValueError(f"goal_index must be null or in [0, {NUM_GOALS}), got {self.goal_index}")
         shard_plan(dict(self.policy_mix), self.num_envs)
 
-    def preflight(self) -> None:
-        """The collection's memory and the dataset's disk, estimated, before it starts."""
-        from pipeline.data.collect import collection_bytes
-        from pipeline.data.episodes import dataset_bytes
-
-        episodes = sum(self.policy_mix.values())
-        sizes = {"num_envs": self.num_envs, "num_workers": self.num_workers, "policy_mix episodes": episodes,
-                 "max_episode_steps": self.max_episode_steps}
-        check_memory(collection_bytes(dict(self.policy_mix), self.num_envs, self.num_workers, self.goal_index,
-                                      self.max_episode_steps), sizes)
-        check_disk(dataset_bytes(episodes, self.max_episode_steps), self.out, sizes)
-
 
 @dataclass
 class DatasetConfig:
     """``rewardpipe dataset`` (configs/dataset.yaml): report 003's preference set, sharded per task and goal."""
+
+    job: ClassVar[str] = "pipeline.data.set_build"
 
     root: str = MISSING
     seed: int = MISSING
@@ -78,22 +70,10 @@ class DatasetConfig:
     progress: bool = MISSING
 
     def __post_init__(self):
-        from pipeline.data.preference_sets import check_backend
+        from pipeline.data.set_build import check_backend
 
         self.recipe().goal_shards(self.root)  # the recipe checks tasks, goals, mixes, noise, discount, length
         check_backend(self.backend, self.num_workers)
-
-    def preflight(self) -> None:
-        """The build's memory and the set's disk, estimated, before it starts."""
-        from pipeline.data.episodes import dataset_bytes
-        from pipeline.data.preference_sets import build_bytes
-
-        shards = self.recipe().goal_shards(self.root)
-        episodes = sum(shard.num_episodes for shard in shards)
-        sizes = {"num_envs": self.num_envs, "num_workers": self.num_workers, "episodes": episodes,
-                 "max_episode_steps": self.max_episode_steps}
-        check_memory(build_bytes(shards, self.num_workers), sizes)
-        check_disk(dataset_bytes(episodes, self.max_episode_steps), self.root, sizes)
 
     def recipe(self):
         """The :class:`~pipeline.data.preference_sets.PreferenceSetRecipe` these values describe."""

@@ -1,17 +1,16 @@
 """The reward-model commands: ``train-reward``, ``pretrain``, ``adapt`` (report 003) and ``label`` (a person's answers).
 
-Each reads a preference set built by ``rewardpipe dataset``; its :meth:`preflight` checks, from
+Each reads a preference set built by ``rewardpipe dataset``; its job's ``preflight`` checks, from
 the set's metadata, that the tasks and splits it needs are there and complete.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
-from typing import List, Optional
+from typing import ClassVar, List, Optional
 
 from omegaconf import MISSING
 
-from pipeline.config.checks import at_least, check_preference_data, in_unit_interval, one_of, positive, section
+from pipeline.config.checks import at_least, in_unit_interval, one_of, positive, section
 from pipeline.devices import check_device
 from pipeline.envs import check_task
 
@@ -72,6 +71,8 @@ class PageConfig:
 class TrainRewardConfig(RewardModelJob):
     """``rewardpipe train-reward`` (configs/train_reward.yaml): a reward ensemble from scratch on one task."""
 
+    job: ClassVar[str] = "pipeline.rewards.train"
+
     split: str = MISSING
     task: str = MISSING
     num_train_pairs: int = MISSING
@@ -89,17 +90,12 @@ class TrainRewardConfig(RewardModelJob):
         self.check("num_train_pairs", "num_heldout_pairs", "epochs", "batch_size")
         positive("lr", self.lr)
 
-    def preflight(self) -> None:
-        """The task's data, complete; a poisoned checkpoint to resume is refused now, not mid-run."""
-        from pipeline.runs import CHECKPOINTS, refuse_unsafe_checkpoint
-
-        check_preference_data(self.dataset_root, [self.split], [self.task], self.segment_length)
-        refuse_unsafe_checkpoint(Path(self.out) / CHECKPOINTS)
-
 
 @dataclass
 class PretrainConfig(RewardModelJob):
     """``rewardpipe pretrain`` (configs/pretrain.yaml): a reward ensemble meta-learned across a set's training tasks."""
+
+    job: ClassVar[str] = "pipeline.meta.pretrain"
 
     pairs_per_task: int = MISSING
     support_pairs: int = MISSING
@@ -136,32 +132,12 @@ class PretrainConfig(RewardModelJob):
             raise ValueError(f"support_pairs + query_pairs = {self.support_pairs + self.query_pairs} must be <= "
                              f"pairs_per_task={self.pairs_per_task} (both are drawn from a task's pairs, disjoint)")
 
-    def preflight(self) -> None:
-        """The set's train (and valid) tasks, complete; a poisoned checkpoint to resume is refused now."""
-        from pipeline.data.preference_sets import DatasetError, read_recipe
-        from pipeline.runs import CHECKPOINTS, refuse_unsafe_checkpoint
-
-        from pipeline.meta.pretrain import meta_training_tasks
-
-        recipe = read_recipe(self.dataset_root)
-        tasks = meta_training_tasks(recipe.train_tasks, self.exclude_tasks)
-        if not tasks:
-            raise DatasetError(f"preference set {self.dataset_root} has no train tasks to meta-train on "
-                               f"(exclude_tasks={self.exclude_tasks})")
-        if self.tasks_per_step > len(tasks):
-            raise ValueError(f"tasks_per_step={self.tasks_per_step} exceeds the {len(tasks)} train tasks "
-                             f"of {self.dataset_root} meta-trained on")
-        if self.valid_every and not recipe.valid_tasks:
-            raise DatasetError(f"preference set {self.dataset_root} has no valid tasks; set valid_every=0 to skip validation")
-        check_preference_data(self.dataset_root, ["train"], tasks, self.segment_length, recipe)
-        if self.valid_every:
-            check_preference_data(self.dataset_root, ["valid"], recipe.valid_tasks, recipe=recipe)
-        refuse_unsafe_checkpoint(Path(self.out) / CHECKPOINTS)
-
 
 @dataclass
 class AdaptConfig(RewardModelJob):
     """``rewardpipe adapt`` (configs/adapt.yaml): a reward ensemble adapted to one valid task from K chosen queries."""
+
+    job: ClassVar[str] = "pipeline.meta.adaptation"
 
     task: str = MISSING
     init: str = MISSING
@@ -195,29 +171,12 @@ class AdaptConfig(RewardModelJob):
         one_of("optimizer", self.optimizer, ADAPT_OPTIMIZERS)
         at_least("weight_decay", self.weight_decay, 0)
 
-    def preflight(self) -> None:
-        """The answers file, the task's data (and prior data), complete, and an init of the asked architecture."""
-        from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
-
-        if self.labels is not None:
-            from pipeline.labelling.answers import read_answers
-
-            if not Path(self.labels).is_file():
-                raise ValueError(f"labels={self.labels} is not a file; give the answers.jsonl of `rewardpipe label`")
-            read_answers(self.labels)  # a damaged line is reported now, not after the pool is drawn
-        splits = ("valid", "valid_prior") if self.prior != "none" else ("valid",)
-        check_preference_data(self.dataset_root, splits, [self.task], self.segment_length)
-        if self.init != "scratch":
-            saved = RewardEnsemble.from_checkpoint(self.init).architecture
-            asked = RewardArchitecture(hidden_dim=self.hidden_dim, num_members=self.ensemble_size)
-            if saved != asked:
-                raise ValueError(f"{self.init} holds a checkpoint of {saved}, this run asks for {asked}; "
-                                 f"set hidden_dim and ensemble_size to match it")
-
 
 @dataclass
 class LabelConfig(PageConfig):
     """``rewardpipe label`` (configs/label.yaml): a person labels a query table's pairs in the browser."""
+
+    job: ClassVar[str] = "pipeline.labelling.serve"
 
     queries: Optional[str] = None
     dataset_root: str = MISSING
@@ -236,17 +195,3 @@ class LabelConfig(PageConfig):
         one_of("split", self.split, SPLITS)
         self.check()
         positive("tolerance", self.tolerance)
-
-    def preflight(self) -> None:
-        """The query table (one task, a camera that shows it), its task's data, complete, and the answers so far."""
-        from pipeline.labelling.answers import read_answers
-        from pipeline.labelling.clips import check_camera
-        from pipeline.labelling.serve import answers_path
-        from pipeline.preferences import QueryTable
-
-        table = QueryTable.load(self.queries)
-        if len(table.tasks) != 1:
-            raise ValueError(f"{self.queries} holds queries of {', '.join(table.tasks)}; label one task's table at a time")
-        check_camera(table.tasks[0], self.camera)
-        check_preference_data(self.dataset_root, [self.split], [table.tasks[0]])
-        read_answers(answers_path(self))  # a damaged or foreign answers file is reported now, not once Hydra has started

@@ -6,14 +6,14 @@ checkpoint) are written once with their checks; each learner adds its own keys a
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import List, Optional
+from typing import ClassVar, List, Optional
 
 from omegaconf import MISSING
 
-from pipeline.config.checks import at_least, check_memory, in_unit_interval, one_of, positive, section
+from pipeline.config.checks import at_least, in_unit_interval, one_of, positive
 from pipeline.config.preferences import PageConfig
 from pipeline.devices import check_device
-from pipeline.envs import MAX_EPISODE_STEPS, OBS_DIM, check_episode_steps, check_task
+from pipeline.envs import check_episode_steps, check_task
 
 __all__ = ["TrainPPOConfig", "TrainSACConfig"]
 
@@ -67,37 +67,18 @@ class CollectorConfig:
 
 @dataclass
 class ModelConfig:
-    """``model``: the networks' widths and activation."""
+    """``model``: the networks' widths and activation (checked by pipeline.rl.models)."""
 
     hidden_sizes: List[int] = MISSING
     activation: str = MISSING
 
-    def check(self) -> None:
-        from pipeline.rl.models import ACTIVATIONS
-
-        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
-            raise ValueError(f"model.hidden_sizes must be non-empty positive widths, got {list(self.hidden_sizes)}")
-        one_of("model.activation", self.activation, tuple(ACTIVATIONS))
-
 
 @dataclass
 class LoggerConfig:
-    """``logger``: where scalars and videos go."""
+    """``logger``: where scalars and videos go (checked by pipeline.rl.hooks)."""
 
     backend: str = MISSING
     video_format: str = MISSING
-
-    def check(self) -> None:
-        import importlib.util
-
-        from pipeline.rl.hooks import VIDEO_FORMATS
-
-        one_of("logger.backend", self.backend, ("csv", "tensorboard"))
-        one_of("logger.video_format", self.video_format, VIDEO_FORMATS)
-        for needed, module, install in ((self.backend == "tensorboard", "tensorboard", "pip install 'rewardpipe[tensorboard]'"),
-                                        (self.video_format == "mp4", "torchcodec", "pip install 'torchcodec>=0.10'")):
-            if needed and importlib.util.find_spec(module) is None:
-                raise ImportError(f"{module} is not installed; {install}")
 
 
 @dataclass
@@ -130,24 +111,19 @@ class TrainingConfig:
     progress: bool = MISSING
 
     def check(self) -> None:
+        from pipeline.rl.hooks import check_logger_config
+        from pipeline.rl.models import check_model_config
+
         at_least("num_threads", self.num_threads, 1)
         check_device(self.device)
         self.env.check(self.eval.num_episodes)
         self.collector.check(self.env)
-        self.model.check()
-        self.logger.check()
+        check_model_config(self.model)
+        check_logger_config(self.logger)
         at_least("eval.every_frames", self.eval.every_frames, 0)
         at_least("eval.video_steps", self.eval.video_steps, 1)
         at_least("checkpoint.every_frames", self.checkpoint.every_frames, 1)
         at_least("checkpoint.keep_last", self.checkpoint.keep_last, 1)
-
-    def check_resources(self, memory_bytes: int, **sizes) -> None:
-        """Preflight: the run's memory estimate fits, and its run dir can be resumed (reads ``run_dir``)."""
-        from pipeline.runs import check_run_dir
-
-        check_memory(memory_bytes, {"env.num_envs": self.env.num_envs, "eval.num_episodes": self.eval.num_episodes,
-                                    "collector.frames_per_batch": self.collector.frames_per_batch, **sizes})
-        check_run_dir(self)
 
 
 # ---------------------------------------------------------------- PPO
@@ -221,38 +197,19 @@ class SubgoalConfig:
 
 @dataclass
 class RewardConfig:
-    """``reward``: what PPO optimises (pipeline.rl.rewards)."""
+    """``reward``: what PPO optimises (checked by its builder, pipeline.rl.rewards)."""
 
     kind: str = MISSING
     subgoal: SubgoalConfig = field(default_factory=SubgoalConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
-    def check(self) -> None:
-        from pipeline.planners.build import check_planner_config
-        from pipeline.rl.rewards import check_reward_kind
-        from transforms.subgoal_reward import SubgoalReward
-
-        subgoal, planner = self.subgoal, self.planner
-        check_reward_kind(self.kind)
-        if self.kind == "preference":
-            raise ValueError("reward.kind=preference is SAC's: rewardpipe train learner=sac reward.kind=preference ...")
-        with section("reward.subgoal."):
-            SubgoalReward.check_args(subgoal.distance, subgoal.mode, subgoal.weights, subgoal.mse_sign)
-        if subgoal.dims is not None and not all(0 <= d < OBS_DIM for d in subgoal.dims):
-            raise ValueError(f"reward.subgoal.dims must index the {OBS_DIM} observation dims, got {list(subgoal.dims)}")
-        check_planner_config(planner)
-        if self.kind == "subgoal" and subgoal.num_subgoals is not None and not 1 <= subgoal.num_subgoals <= planner.horizon:
-            raise ValueError(f"reward.subgoal.num_subgoals={subgoal.num_subgoals} must be in [1, reward.planner.horizon={planner.horizon}]")
-        if planner.horizon > MAX_EPISODE_STEPS:
-            raise ValueError(f"reward.planner.horizon={planner.horizon} must be < the demos' {MAX_EPISODE_STEPS + 1} states")
-        if self.kind == "subgoal" and subgoal.distance == "progress" and (planner.kind != "retrieval" or planner.history_length != 1):
-            raise ValueError("reward.subgoal.distance=progress needs reward.planner.kind=retrieval and history_length=1, "
-                             f"got {planner.kind} with history_length={planner.history_length}")
 
 
 @dataclass
 class TrainPPOConfig(TrainingConfig):
     """``rewardpipe train`` (configs/train.yaml -> configs/train_ppo.yaml)."""
+
+    job: ClassVar[str] = "pipeline.rl.ppo"
 
     env: PPOEnvConfig = field(default_factory=PPOEnvConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
@@ -267,11 +224,12 @@ class TrainPPOConfig(TrainingConfig):
     def __post_init__(self):
         from pipeline.envs import check_tasks
         from pipeline.rl.models import DISTRIBUTIONS
+        from pipeline.rl.rewards import check_reward_config
 
         env, optim = self.env, self.optim
         if env.tasks is not None:
             check_tasks(env.tasks, env.num_envs, env.num_workers, self.eval.num_episodes)
-        self.reward.check()
+        check_reward_config(self.reward, learner="ppo")
         self.check()
         positive("env.clip", env.clip)
         one_of("model.distribution", self.model.distribution, DISTRIBUTIONS)
@@ -285,15 +243,6 @@ class TrainPPOConfig(TrainingConfig):
         if optim.num_minibatches < 1 or self.collector.frames_per_batch % optim.num_minibatches:
             raise ValueError(f"optim.num_minibatches={optim.num_minibatches} must divide "
                              f"collector.frames_per_batch={self.collector.frames_per_batch}")
-
-    def preflight(self) -> None:
-        """What reads disk, once per job before it starts: the saved planner, the memory estimate, the run dir."""
-        from pipeline.planners.build import check_saved_planner
-        from pipeline.rl.ppo import memory_bytes
-
-        check_saved_planner(self.reward.planner)
-        demos = {"reward.planner.num_demos": self.reward.planner.num_demos} if self.reward.kind == "subgoal" else {}
-        self.check_resources(memory_bytes(self), **demos)
 
 
 # ---------------------------------------------------------------- SAC
@@ -378,6 +327,8 @@ class FeedbackConfig:
 class TrainSACConfig(TrainingConfig):
     """``rewardpipe train learner=sac`` (configs/learner/sac.yaml -> configs/train_sac.yaml)."""
 
+    job: ClassVar[str] = "pipeline.rl.sac"
+
     algorithm: str = MISSING
     env: EnvConfig = field(default_factory=EnvConfig)
     collector: SACCollectorConfig = field(default_factory=SACCollectorConfig)
@@ -398,8 +349,9 @@ class TrainSACConfig(TrainingConfig):
 
     def __post_init__(self):
         from pipeline.rl.feedback import FeedbackHook
+        from pipeline.rl.rewards import check_reward_config
 
-        pref, frames = self.reward.preference, self.collector.frames_per_batch
+        frames = self.collector.frames_per_batch
         if self.algorithm != "sac":
             raise ValueError(f"algorithm must be sac in this schema, got {self.algorithm!r}")
         self.check()
@@ -407,7 +359,7 @@ class TrainSACConfig(TrainingConfig):
         at_least("collector.init_random_frames", self.collector.init_random_frames, 0)
         if self.buffer.capacity < frames:
             raise ValueError(f"buffer.capacity={self.buffer.capacity} must hold one batch of collector.frames_per_batch={frames}")
-        one_of("reward.kind", self.reward.kind, ("env", "preference"))
+        check_reward_config(self.reward, learner="sac", feedback_budget=self.feedback.budget)
         in_unit_interval("loss.gamma", self.loss.gamma)
         if not 0.0 < self.optim.tau <= 1.0:
             raise ValueError(f"optim.tau must be in (0, 1], got {self.optim.tau}")
@@ -420,26 +372,4 @@ class TrainSACConfig(TrainingConfig):
             raise ValueError(f"optim.max_grad_norm must be null or > 0, got {self.optim.max_grad_norm}")
         if self.eval.video:
             raise ValueError("eval.video is not supported by SAC runs yet; set eval.video=false")
-        if self.reward.kind == "preference" and not pref.path:
-            at_least("reward.preference.hidden_dim", pref.hidden_dim, 1)
-            at_least("reward.preference.ensemble_size", pref.ensemble_size, 1)
-            if not self.feedback.budget:
-                raise ValueError("reward.kind=preference needs reward.preference.path (a saved reward ensemble) "
-                                 "or feedback.budget > 0 to learn one")
         FeedbackHook.check_config(self)
-
-    def preflight(self) -> None:
-        """What reads disk, once per job before it starts: the saved reward model, the memory estimate, the run dir."""
-        from pipeline.envs import ACTION_DIM
-        from pipeline.rl.sac import memory_bytes
-
-        path = self.reward.preference.path
-        if self.reward.kind == "preference" and path:
-            from pipeline.rewards.model import RewardEnsemble
-
-            arch = RewardEnsemble.from_checkpoint(path).architecture
-            if (arch.obs_dim, arch.action_dim) != (OBS_DIM, ACTION_DIM):
-                raise ValueError(f"reward model {path} takes observation {arch.obs_dim} + action {arch.action_dim} = "
-                                 f"{arch.input_dim} inputs, {self.env.task} gives observation {OBS_DIM} + action "
-                                 f"{ACTION_DIM} = {OBS_DIM + ACTION_DIM}")
-        self.check_resources(memory_bytes(self), **{"buffer.capacity": self.buffer.capacity})

@@ -53,8 +53,9 @@ from pipeline.io import write_json_atomic
 from pipeline.envs import (ENV_BYTES, MAX_EPISODE_STEPS, PROCESS_BYTES, BatchedMetaWorldEnv, check_episode_steps, check_task,
                            goal_variations, make_batched_env, make_gym_env)
 from pipeline.experts import POLICY_LABELS, BehaviourMix, make_behaviour_policy
+from pipeline.resources import check_disk, check_memory
 
-__all__ = ["ROLLOUT_ENVS", "collect_episodes", "collection_bytes", "release_env_pool", "shard_plan", "shard_seed"]
+__all__ = ["ROLLOUT_ENVS", "collect_episodes", "collection_bytes", "release_env_pool", "shard_plan", "shard_seed", "preflight"]
 
 #: The most episodes stepped side by side in one rollout (whole shards, at least one shard), keyed by
 #: whether the rows share one MuJoCo model (:func:`_rows_share_a_model`). Each rollout pays TorchRL's
@@ -415,3 +416,13 @@ def collect_episodes(
     metadata["complete"] = True
     write_json_atomic(root / METADATA, metadata)
     return load_episodes(root)
+
+
+def preflight(cfg) -> None:
+    """``rewardpipe collect``'s checks before it starts: the collection's memory and the dataset's disk, estimated."""
+    episodes = sum(cfg.policy_mix.values())
+    sizes = {"num_envs": cfg.num_envs, "num_workers": cfg.num_workers, "policy_mix episodes": episodes,
+             "max_episode_steps": cfg.max_episode_steps}
+    check_memory(collection_bytes(dict(cfg.policy_mix), cfg.num_envs, cfg.num_workers, cfg.goal_index,
+                                  cfg.max_episode_steps), sizes)
+    check_disk(dataset_bytes(episodes, cfg.max_episode_steps), cfg.out, sizes)

@@ -8,15 +8,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from pipeline.labelling.answers import AnswerLog, show_sides
-from pipeline.labelling.clips import RenderSettings, ReplayRenderer
+from pipeline.data.preference_sets import check_preference_data
+from pipeline.labelling.answers import AnswerLog, read_answers, show_sides
+from pipeline.labelling.clips import RenderSettings, ReplayRenderer, check_camera
 from pipeline.labelling.server import LabelServer, Session
 from pipeline.preferences import QueryTable
 
 if TYPE_CHECKING:
     from pipeline.config import LabelConfig
 
-__all__ = ["LabelSummary", "answers_path", "serve_table"]
+__all__ = ["LabelSummary", "answers_path", "preflight", "serve_table"]
 
 
 @dataclass(frozen=True)
@@ -70,3 +71,14 @@ def serve_table(cfg: LabelConfig, on_ready: Callable[[str], None] | None = None)
     answered = log.answers(name)
     skipped = sum(answer.label == "skip" for answer in answered.values())
     return LabelSummary(log.path, len(answered), len(table), skipped)
+
+
+def preflight(cfg: LabelConfig) -> None:
+    """``rewardpipe label``'s checks before it serves: the query table (one task, a camera that shows it), its
+    task's data, complete, and the answers so far."""
+    table = QueryTable.load(cfg.queries)
+    if len(table.tasks) != 1:
+        raise ValueError(f"{cfg.queries} holds queries of {', '.join(table.tasks)}; label one task's table at a time")
+    check_camera(table.tasks[0], cfg.camera)
+    check_preference_data(cfg.dataset_root, [cfg.split], [table.tasks[0]])
+    read_answers(answers_path(cfg))  # a damaged or foreign answers file is reported now, not once Hydra has started

@@ -48,7 +48,7 @@ from typing import TYPE_CHECKING
 import torch
 from tensordict import TensorDictBase
 
-from pipeline.data.preference_sets import load_task_episodes
+from pipeline.data.preference_sets import check_preference_data, load_task_episodes
 from pipeline.io import write_json_atomic
 from pipeline.labelling.answers import apply_answers, read_answers
 from pipeline.meta.algorithms import adapt
@@ -56,13 +56,13 @@ from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, lab
 from pipeline.preferences.query_selection import select_queries
 from pipeline.rewards.bradley_terry import evaluate_reward_model
 from pipeline.devices import resolve_device
-from pipeline.rewards.model import RewardEnsemble
+from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
 from pipeline.runs import seeded_generator
 
 if TYPE_CHECKING:
     from pipeline.config import AdaptConfig
 
-__all__ = ["AdaptRun", "adapt_reward_model", "initial_ensemble"]
+__all__ = ["AdaptRun", "adapt_reward_model", "initial_ensemble", "preflight"]
 
 MODEL, RESULT = "reward_ensemble.safetensors", "result.json"
 ADAPT_QUERIES, PRIOR_QUERIES, HELDOUT_QUERIES = (
@@ -166,3 +166,20 @@ def adapt_reward_model(cfg: AdaptConfig) -> AdaptRun:
     heldout.save(out / HELDOUT_QUERIES)
     write_json_atomic(out / RESULT, result)
     return AdaptRun(adapted, queries, prior_queries, result)
+
+
+def preflight(cfg: AdaptConfig) -> None:
+    """``rewardpipe adapt``'s checks before it starts: the answers file, the task's data (and prior data), complete,
+    and an init of the asked architecture."""
+    if cfg.labels is not None:
+        if not Path(cfg.labels).is_file():
+            raise ValueError(f"labels={cfg.labels} is not a file; give the answers.jsonl of `rewardpipe label`")
+        read_answers(cfg.labels)  # a damaged line is reported now, not after the pool is drawn
+    splits = ("valid", "valid_prior") if cfg.prior != "none" else ("valid",)
+    check_preference_data(cfg.dataset_root, splits, [cfg.task], cfg.segment_length)
+    if cfg.init != "scratch":
+        saved = RewardEnsemble.from_checkpoint(cfg.init).architecture
+        asked = RewardArchitecture(hidden_dim=cfg.hidden_dim, num_members=cfg.ensemble_size)
+        if saved != asked:
+            raise ValueError(f"{cfg.init} holds a checkpoint of {saved}, this run asks for {asked}; "
+                             f"set hidden_dim and ensemble_size to match it")

@@ -52,19 +52,20 @@ from torchrl.checkpoint import Checkpoint, CheckpointRotation
 from torchrl.record.loggers import CSVLogger
 from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
-from pipeline.data.preference_sets import load_task_episodes, read_recipe
+from pipeline.data.episodes import DatasetError
+from pipeline.data.preference_sets import check_preference_data, load_task_episodes, read_recipe
 from pipeline.io import save_safetensors, write_csv_atomic
 from pipeline.meta.algorithms import MetaLearner, adapt, meta_batch
 from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, label_pairs, make_teacher, split_episodes
 from pipeline.rewards.bradley_terry import evaluate_reward_model
 from pipeline.devices import resolve_device
 from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
-from pipeline.runs import CHECKPOINTS, SeededBatches, checkpoint_frames, logged_rows, open_run, resume, seeded_generator
+from pipeline.runs import CHECKPOINTS, SeededBatches, checkpoint_frames, logged_rows, open_run, refuse_unsafe_checkpoint, resume, seeded_generator
 
 if TYPE_CHECKING:
     from pipeline.config import PretrainConfig
 
-__all__ = ["PretrainRun", "INNER_LRS_SCHEMA", "MetaBatchCollector", "make_pretrain_trainer", "meta_training_tasks", "pretrain_reward_model"]
+__all__ = ["PretrainRun", "INNER_LRS_SCHEMA", "MetaBatchCollector", "make_pretrain_trainer", "meta_training_tasks", "preflight", "pretrain_reward_model"]
 
 INNER_LRS_SCHEMA = "rewardpipe.inner_lrs.v1"
 MODEL, INNER_LRS = "reward_ensemble.safetensors", "inner_lrs.safetensors"
@@ -333,3 +334,22 @@ def pretrain_reward_model(cfg: PretrainConfig) -> PretrainRun:
     _write_outputs(out, learner, trainer.logger, valid_columns)
     return PretrainRun(learner, train_queries, logged_rows(trainer.logger, _LOG_COLUMNS),
                        logged_rows(trainer.logger, valid_columns))
+
+
+def preflight(cfg: PretrainConfig) -> None:
+    """``rewardpipe pretrain``'s checks before it starts: the set's train (and valid) tasks, complete; a poisoned
+    checkpoint to resume is refused now."""
+    recipe = read_recipe(cfg.dataset_root)
+    tasks = meta_training_tasks(recipe.train_tasks, cfg.exclude_tasks)
+    if not tasks:
+        raise DatasetError(f"preference set {cfg.dataset_root} has no train tasks to meta-train on "
+                           f"(exclude_tasks={cfg.exclude_tasks})")
+    if cfg.tasks_per_step > len(tasks):
+        raise ValueError(f"tasks_per_step={cfg.tasks_per_step} exceeds the {len(tasks)} train tasks "
+                         f"of {cfg.dataset_root} meta-trained on")
+    if cfg.valid_every and not recipe.valid_tasks:
+        raise DatasetError(f"preference set {cfg.dataset_root} has no valid tasks; set valid_every=0 to skip validation")
+    check_preference_data(cfg.dataset_root, ["train"], tasks, cfg.segment_length, recipe)
+    if cfg.valid_every:
+        check_preference_data(cfg.dataset_root, ["valid"], recipe.valid_tasks, recipe=recipe)
+    refuse_unsafe_checkpoint(Path(cfg.out) / CHECKPOINTS)

@@ -33,7 +33,7 @@ from pipeline.io import read_config_yaml, write_bytes_atomic, write_csv_atomic
 from pipeline.runs import RUN_CONFIG
 
 __all__ = ["AdaptPoint", "init_label", "load_adapt_results", "adapt_points", "queries_needed", "queries_saved_rows",
-           "report_adaptation"]
+           "report_adaptation", "preflight"]
 
 RESULT = "result.json"
 _KEYS = ("task", "init", "method", "num_queries", "prior", "seed")
@@ -189,3 +189,10 @@ def report_adaptation(results: Sequence[dict], out: str | Path, metric: str = "p
     write_csv_atomic(out / "table.csv", table)
     write_csv_atomic(out / "queries_saved.csv", saved)
     return files + [out / "table.csv", out / "queries_saved.csv"], table, saved
+
+
+def preflight(cfg) -> None:
+    """``rewardpipe plot-adapt``'s check before any figure is drawn: the reference init has runs."""
+    inits = sorted({result["init_label"] for result in load_adapt_results(cfg.runs_glob, cfg.metric)})
+    if cfg.reference not in inits:
+        raise ValueError(f"reference init {cfg.reference!r} has no run under {cfg.runs_glob!r}; its inits: {', '.join(inits)}")

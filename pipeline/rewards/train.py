@@ -39,18 +39,18 @@ from torchrl.checkpoint import Checkpoint, CheckpointRotation
 from torchrl.record.loggers import CSVLogger
 from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
-from pipeline.data.preference_sets import load_task_episodes
+from pipeline.data.preference_sets import check_preference_data, load_task_episodes
 from pipeline.devices import resolve_device
 from pipeline.io import write_csv_atomic
 from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, label_pairs, make_teacher, split_episodes
 from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model
 from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
-from pipeline.runs import CHECKPOINTS, SeededBatches, checkpoint_frames, logged_rows, open_run, resume, seeded_generator
+from pipeline.runs import CHECKPOINTS, SeededBatches, checkpoint_frames, logged_rows, open_run, refuse_unsafe_checkpoint, resume, seeded_generator
 
 if TYPE_CHECKING:
     from pipeline.config import TrainRewardConfig
 
-__all__ = ["RewardRun", "EpochMinibatches", "train_reward_from_scratch"]
+__all__ = ["RewardRun", "EpochMinibatches", "preflight", "train_reward_from_scratch"]
 
 MODEL, LOG = "reward_ensemble.safetensors", "log.csv"
 TRAIN_QUERIES, HELDOUT_QUERIES = "queries_train.safetensors", "queries_heldout.safetensors"
@@ -197,3 +197,10 @@ def train_reward_from_scratch(cfg: TrainRewardConfig) -> RewardRun:
     # A kill between the files and the checkpoint, or a stop by signal, leaves them behind: catch up.
     _write_outputs(out, model, trainer.logger, len(train_pairs))
     return RewardRun(model, train_queries, heldout_queries, _history(trainer.logger, len(train_pairs)))
+
+
+def preflight(cfg: TrainRewardConfig) -> None:
+    """``rewardpipe train-reward``'s checks before it starts: the task's data, complete; a poisoned checkpoint to
+    resume is refused now, not mid-run."""
+    check_preference_data(cfg.dataset_root, [cfg.split], [cfg.task], cfg.segment_length)
+    refuse_unsafe_checkpoint(Path(cfg.out) / CHECKPOINTS)

@@ -40,7 +40,7 @@ from pipeline.rl.models import RunningNorm
 
 __all__ = [
     "ReplayBufferHook", "ObservationStatsHook", "EpisodeStats", "OptimizationStats", "Evaluation",
-    "VIDEO_FORMATS", "CSVLoggerWithGif", "make_logger",
+    "VIDEO_FORMATS", "CSVLoggerWithGif", "check_logger_config", "make_logger",
 ]
 
 
@@ -375,6 +375,19 @@ class CSVLoggerWithGif(CSVLogger):
         images[0].save(buffer, format="GIF", save_all=True, append_images=images[1:], loop=0,
                        duration=round(1000 / self.video_fps))
         write_bytes_atomic(Path(experiment.log_dir) / "videos" / f"{name}_{step}.gif", buffer.getvalue())
+
+
+def check_logger_config(cfg) -> None:
+    """One-line errors for a ``logger`` section :func:`make_logger` cannot build here (a backend or codec not installed)."""
+    import importlib.util
+
+    for key, value, allowed in (("backend", cfg.backend, ("csv", "tensorboard")), ("video_format", cfg.video_format, VIDEO_FORMATS)):
+        if value not in allowed:
+            raise ValueError(f"logger.{key} must be one of {', '.join(allowed)}, got {value!r}")
+    for needed, module, install in ((cfg.backend == "tensorboard", "tensorboard", "pip install 'rewardpipe[tensorboard]'"),
+                                    (cfg.video_format == "mp4", "torchcodec", "pip install 'torchcodec>=0.10'")):
+        if needed and importlib.util.find_spec(module) is None:
+            raise ImportError(f"{module} is not installed; {install}")
 
 
 def make_logger(backend: str, run_dir: Path, video_format: str) -> Logger:

@@ -20,7 +20,7 @@ from torch import nn
 from torchrl.data import TensorSpec
 from torchrl.modules import IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 
-__all__ = ["ACTIVATIONS", "DISTRIBUTIONS", "GaussianActor", "RunningNorm", "gaussian_log_prob", "make_actor", "make_critic"]
+__all__ = ["ACTIVATIONS", "DISTRIBUTIONS", "GaussianActor", "RunningNorm", "check_model_config", "gaussian_log_prob", "make_actor", "make_critic"]
 
 LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
 
@@ -33,6 +33,14 @@ def gaussian_log_prob(value: torch.Tensor, loc: torch.Tensor, scale: torch.Tenso
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 #: ``normal``: CleanRL's Gaussian, actions clipped by the env; ``tanh_normal``: squashed into the bounds.
 DISTRIBUTIONS = ("normal", "tanh_normal")
+
+
+def check_model_config(cfg) -> None:
+    """One-line errors for a ``model`` section's widths and activation (PPO's and SAC's networks)."""
+    if not cfg.hidden_sizes or min(cfg.hidden_sizes) < 1:
+        raise ValueError(f"model.hidden_sizes must be non-empty positive widths, got {list(cfg.hidden_sizes)}")
+    if cfg.activation not in ACTIVATIONS:
+        raise ValueError(f"model.activation must be one of {', '.join(ACTIVATIONS)}, got {cfg.activation!r}")
 
 
 class RunningNorm(nn.Module):

@@ -64,10 +64,11 @@ from pipeline.rl.hooks import (
 from pipeline.rl.models import RunningNorm, make_actor, make_critic
 from pipeline.rl.ppo_loss import make_ppo_loss
 from pipeline.rl.rewards import make_reward_postproc
-from pipeline.runs import resume, seed_process, train_in_run_dir
+from pipeline.planners.build import check_saved_planner
+from pipeline.runs import check_training_run, resume, seed_process, train_in_run_dir
 from transforms import ReturnScaling, TaskOneHot
 
-__all__ = ["envs_and_batch_bytes", "memory_bytes", "make_ppo_env", "make_ppo_reward", "estimate_advantages", "loss_inputs", "make_ppo_trainer", "train_ppo"]
+__all__ = ["envs_and_batch_bytes", "memory_bytes", "make_ppo_env", "make_ppo_reward", "estimate_advantages", "loss_inputs", "make_ppo_trainer", "preflight", "train_ppo"]
 
 SHAPED_REWARD_KEY = ("next", "shaped_reward")  # a subgoal run's reward before return scaling
 EVAL_SEED_OFFSET = 10_000  # evaluation envs draw other goals than the training envs
@@ -275,3 +276,10 @@ def make_ppo_trainer(cfg) -> Trainer:
 def train_ppo(cfg) -> Trainer:
     """Train PPO from ``cfg`` in ``cfg.run_dir``, resuming the run there (:func:`~pipeline.runs.train_in_run_dir`)."""
     return train_in_run_dir(cfg, make_ppo_trainer)
+
+
+def preflight(cfg) -> None:
+    """What reads disk, once per job before it starts: the saved planner, the memory estimate, the run dir."""
+    check_saved_planner(cfg.reward.planner)
+    demos = {"reward.planner.num_demos": cfg.reward.planner.num_demos} if cfg.reward.kind == "subgoal" else {}
+    check_training_run(cfg, memory_bytes(cfg), **demos)

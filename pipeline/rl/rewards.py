@@ -18,7 +18,7 @@ from torchrl.envs import EnvBase
 
 from transforms import BatchRelabel, RewardRelabel
 
-__all__ = ["REWARD_KINDS", "check_reward_kind", "make_reward_transform", "make_reward_postproc"]
+__all__ = ["REWARD_KINDS", "LEARNER_REWARD_KINDS", "check_reward_kind", "check_reward_config", "make_reward_transform", "make_reward_postproc"]
 
 
 def _env_reward(cfg: Any, *, tasks: tuple[str, ...], seed: int) -> None:
@@ -99,6 +99,60 @@ def check_reward_kind(kind: str) -> str:
     if kind not in _BUILDERS:
         raise ValueError(f"unknown reward kind {kind!r}; known kinds: {', '.join(REWARD_KINDS)}")
     return kind
+
+
+#: the reward kinds each learner's config section can describe (PPO's has subgoal and planner keys, SAC's preference keys).
+LEARNER_REWARD_KINDS = {"ppo": ("env", "subgoal"), "sac": ("env", "preference")}
+
+
+def _check_subgoal_sections(cfg: Any) -> None:
+    """PPO's ``reward.subgoal`` and ``reward.planner``: what SubgoalReward and the planner builder take, and their joint rules."""
+    from pipeline.envs import MAX_EPISODE_STEPS, OBS_DIM
+    from pipeline.planners.build import check_planner_config
+    from transforms.subgoal_reward import SubgoalReward
+
+    subgoal, planner = cfg.subgoal, cfg.planner
+    try:
+        SubgoalReward.check_args(subgoal.distance, subgoal.mode, subgoal.weights, subgoal.mse_sign)
+    except ValueError as error:
+        raise ValueError(f"reward.subgoal.{error}") from None
+    if subgoal.dims is not None and not all(0 <= d < OBS_DIM for d in subgoal.dims):
+        raise ValueError(f"reward.subgoal.dims must index the {OBS_DIM} observation dims, got {list(subgoal.dims)}")
+    check_planner_config(planner)
+    if planner.horizon > MAX_EPISODE_STEPS:
+        raise ValueError(f"reward.planner.horizon={planner.horizon} must be < the demos' {MAX_EPISODE_STEPS + 1} states")
+    if cfg.kind != "subgoal":
+        return
+    if subgoal.num_subgoals is not None and not 1 <= subgoal.num_subgoals <= planner.horizon:
+        raise ValueError(f"reward.subgoal.num_subgoals={subgoal.num_subgoals} must be in [1, reward.planner.horizon={planner.horizon}]")
+    if subgoal.distance == "progress" and (planner.kind != "retrieval" or planner.history_length != 1):
+        raise ValueError("reward.subgoal.distance=progress needs reward.planner.kind=retrieval and history_length=1, "
+                         f"got {planner.kind} with history_length={planner.history_length}")
+
+
+def _check_preference_section(cfg: Any, feedback_budget: int) -> None:
+    """SAC's ``reward.preference``: a saved ensemble, or the sizes of a fresh one that feedback will train."""
+    pref = cfg.preference
+    if cfg.kind != "preference" or pref.path:
+        return
+    for name in ("hidden_dim", "ensemble_size"):
+        if getattr(pref, name) < 1:
+            raise ValueError(f"reward.preference.{name} must be >= 1, got {getattr(pref, name)}")
+    if not feedback_budget:
+        raise ValueError("reward.kind=preference needs reward.preference.path (a saved reward ensemble) "
+                         "or feedback.budget > 0 to learn one")
+
+
+def check_reward_config(cfg: Any, *, learner: str, feedback_budget: int = 0) -> None:
+    """One-line errors for a ``reward`` section of ``learner`` ("ppo" | "sac") that its builder cannot build."""
+    kinds = LEARNER_REWARD_KINDS[learner]
+    if cfg.kind not in kinds:
+        hint = "; rewardpipe train learner=sac reward.kind=preference ..." if cfg.kind == "preference" else ""
+        raise ValueError(f"reward.kind must be one of {', '.join(kinds)}, got {cfg.kind!r}{hint}")
+    if learner == "ppo":
+        _check_subgoal_sections(cfg)
+    else:
+        _check_preference_section(cfg, feedback_budget)
 
 
 def make_reward_transform(cfg: Any, *, tasks: Sequence[str], seed: int) -> RewardRelabel | None:

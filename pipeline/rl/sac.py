@@ -57,9 +57,10 @@ from pipeline.rl.models import ACTIVATIONS
 from pipeline.rl.ppo import EVAL_SEED_OFFSET, envs_and_batch_bytes
 from pipeline.rl.rewards import make_reward_postproc
 from pipeline.rl.sac_loss import LeanSACLoss
-from pipeline.runs import resume, seed_process, train_in_run_dir
+from pipeline.rewards.model import RewardEnsemble
+from pipeline.runs import check_training_run, resume, seed_process, train_in_run_dir
 
-__all__ = ["records_state", "make_sac_env", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "BUFFER_KEYS", "TRANSITION_BYTES", "memory_bytes", "SafeReplayBuffer"]
+__all__ = ["records_state", "make_sac_env", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "preflight", "BUFFER_KEYS", "TRANSITION_BYTES", "memory_bytes", "SafeReplayBuffer"]
 
 #: what the buffer stores: the loss's inputs, the env's reward, and what segments need
 #: (``episode`` and ``step_count``, so a segment never crosses an episode boundary).
@@ -251,3 +252,15 @@ def make_sac_trainer(cfg) -> Trainer:
 def train_sac(cfg) -> Trainer:
     """Train SAC from ``cfg`` in ``cfg.run_dir``, resuming the run there (:func:`~pipeline.runs.train_in_run_dir`)."""
     return train_in_run_dir(cfg, make_sac_trainer)
+
+
+def preflight(cfg) -> None:
+    """What reads disk, once per job before it starts: the saved reward model, the memory estimate, the run dir."""
+    path = cfg.reward.preference.path
+    if cfg.reward.kind == "preference" and path:
+        arch = RewardEnsemble.from_checkpoint(path).architecture
+        if (arch.obs_dim, arch.action_dim) != (OBS_DIM, ACTION_DIM):
+            raise ValueError(f"reward model {path} takes observation {arch.obs_dim} + action {arch.action_dim} = "
+                             f"{arch.input_dim} inputs, {cfg.env.task} gives observation {OBS_DIM} + action "
+                             f"{ACTION_DIM} = {OBS_DIM + ACTION_DIM}")
+    check_training_run(cfg, memory_bytes(cfg), **{"buffer.capacity": cfg.buffer.capacity})
