@@ -1,0 +1,33 @@
+"""Meta-World v3 tasks as TorchRL environments: one task (:mod:`.metaworld_env`), batches of them and
+multi-task batches (:mod:`.batched`)."""
+from pipeline.envs.batched import BatchedMetaWorldEnv, make_batched_env, make_multitask_env
+from pipeline.envs.metaworld_env import (
+    ACTION_DIM,
+    ENV_BYTES,
+    GOAL_SLICE,
+    MAX_EPISODE_STEPS,
+    MUJOCO_STATE_KEY,
+    NUM_GOALS,
+    OBS_DIM,
+    PROCESS_BYTES,
+    TASKS,
+    GoalVariation,
+    MetaWorldInfoReader,
+    RecordMujocoState,
+    check_episode_steps,
+    check_task,
+    check_tasks,
+    goal_positions,
+    goal_variations,
+    make_env,
+    make_gym_env,
+    mujoco_state,
+    set_mujoco_state,
+)
+
+__all__ = [
+    "TASKS", "NUM_GOALS", "MAX_EPISODE_STEPS", "ENV_BYTES", "PROCESS_BYTES", "OBS_DIM", "ACTION_DIM", "GOAL_SLICE",
+    "MUJOCO_STATE_KEY", "check_task", "check_tasks", "check_episode_steps", "GoalVariation", "RecordMujocoState",
+    "mujoco_state", "set_mujoco_state", "MetaWorldInfoReader", "goal_variations", "make_gym_env", "make_env",
+    "goal_positions", "BatchedMetaWorldEnv", "make_batched_env", "make_multitask_env",
+]
