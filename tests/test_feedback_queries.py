@@ -1,21 +1,16 @@
 """scripts/feedback_queries.py: final success per method and query budget, Welch's p, fewest queries to a target."""
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pipeline.plot import Run
-
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "feedback_queries.py"
+from tests.scripts import load_script
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("feedback_queries", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("feedback_queries")
 
 
 def _run(method: str, budget: int, seed: int, late_success: float) -> Run:

@@ -1,23 +1,17 @@
 """scripts/reward_transfer.py and label_features.py: the source x target accuracy matrix, its pooled sources, its files; feature agreement."""
 import csv
-import importlib.util
 import json
 import sys
-from pathlib import Path
 
 import pytest
 
 from pipeline.data import PreferenceSetRecipe, build_preference_set
-
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "reward_transfer.py"
+from tests.scripts import load_script
 
 
 @pytest.fixture(scope="module")
 def transfer():
-    spec = importlib.util.spec_from_file_location("reward_transfer", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("reward_transfer")
 
 
 @pytest.fixture(scope="module")
@@ -55,9 +49,7 @@ def test_task_streams_are_stable_and_distinct(transfer):
 
 
 def test_label_features_score_each_rule_against_the_labels():
-    spec = importlib.util.spec_from_file_location("label_features", SCRIPT.with_name("label_features.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_script("label_features")
     import torch
 
     observation = torch.zeros(4, 2, 3, 39)
