@@ -12,7 +12,7 @@ from pipeline.cli import check_command_line
 from pipeline.meta.algorithms import adapt
 from pipeline.preferences import make_teacher
 from pipeline.rewards import RewardEnsemble
-from pipeline.rl.feedback import EpisodeIndex, FeedbackHook, StateEntropyReward, segment_starts_in
+from pipeline.rl.feedback import EpisodeIndex, FeedbackHook, StateEntropyReward, segment_starts_in, true_return_accuracy
 from pipeline.rl.sac import SafeReplayBuffer, make_sac_trainer, train_sac
 from transforms import PreferenceReward
 
@@ -111,6 +111,28 @@ def test_a_session_labels_env_rewards_of_segments_inside_episodes():
     assert torch.equal(hook.labelled["observation"][..., 1], time)  # the segments' own observations
     difference = shown.sum(-1)[:, 0] - shown.sum(-1)[:, 1]
     assert torch.equal(hook.labelled["label"], (difference > 0).float() + 0.5 * (difference == 0).float())
+
+
+def test_true_return_accuracy_scores_the_model_against_the_segments_env_returns_without_drawing():
+    model = RewardEnsemble(hidden_dim=8, num_members=1, seed=0)  # one member: its rewards are the ensemble's mean
+    pairs = TensorDict(observation=torch.randn(40, 2, 5, 39, generator=torch.Generator().manual_seed(0)),
+                       action=torch.rand(40, 2, 5, 4, generator=torch.Generator().manual_seed(1)) * 2 - 1, batch_size=[40])
+    own = model.mean(pairs["observation"], pairs["action"])  # [40, 2, 5, 1]: the model's own rewards
+    state = torch.get_rng_state()
+    pairs["next"] = TensorDict(env_reward=own, batch_size=[40, 2, 5])
+    assert true_return_accuracy(model, pairs) == 1.0  # it prefers the larger return of its own rewards
+    pairs["next", "env_reward"] = -own
+    assert true_return_accuracy(model, pairs) == 0.0
+    pairs["next", "env_reward"][:20] = 0.0  # ties are left out: the other 20 pairs still all disagree
+    assert true_return_accuracy(model, pairs) == 0.0
+    assert torch.equal(torch.get_rng_state(), state)
+
+
+def test_a_session_logs_the_models_accuracy_on_its_unchosen_candidates():
+    trainer, buffer, hook, index = make_setup()
+    collect(trainer, buffer, index, 0)
+    out = hook(collect(trainer, buffer, index, 1))
+    assert 0.0 <= out["feedback/true_return_accuracy"] <= 1.0
 
 
 def test_sessions_every_n_frames_until_the_budget_and_the_buffer_is_relabelled_exactly():

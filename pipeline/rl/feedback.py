@@ -43,7 +43,7 @@ from pipeline.meta.algorithms import adapt
 from pipeline.preferences.query_selection import QUERY_METHODS, select_queries
 from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model, fit_epoch
 
-__all__ = ["EpisodeIndex", "FeedbackHook", "human_labeler", "StateEntropyReward", "UPDATE_RULES", "segment_starts_in", "relabel_buffer"]
+__all__ = ["EpisodeIndex", "FeedbackHook", "human_labeler", "StateEntropyReward", "UPDATE_RULES", "segment_starts_in", "relabel_buffer", "true_return_accuracy"]
 
 #: ``adapt``: the report's few-shot SGD steps from the meta-init; ``train``: PEBBLE's Adam epochs.
 UPDATE_RULES = ("adapt", "train")
@@ -181,6 +181,21 @@ def human_labeler(cfg):
           f"up to {human.timeout_s:g} s per session (then on_timeout={human.on_timeout})", flush=True)
     fallback = make_teacher(human.fallback_teacher) if human.on_timeout == "teacher" else None
     return HumanLabeler(server, live, human.timeout_s, human.on_timeout, fallback, side_seed=cfg.seed), live
+
+
+def true_return_accuracy(model, pairs: TensorDictBase) -> float:
+    """How often ``model``'s members prefer the segment of the larger true return, over ``[P]`` pairs of segments.
+
+    A measurement, not feedback: the pairs are a session's unchosen candidates (the agent's recent
+    segments), scored against the env's rewards the buffer keeps, so it says how well the learned
+    reward ranks what the agent does now; no label is spent and no random number drawn. Pairs of
+    equal return are left out, as in the loss's ``accuracy``.
+    """
+    returns = pairs.get(("next", "env_reward")).squeeze(-1).sum(-1)  # [P, 2]
+    truth = (returns[:, 0] > returns[:, 1]).float() + 0.5 * (returns[:, 0] == returns[:, 1]).float()
+    scored = TensorDict(observation=pairs["observation"], action=pairs["action"], label=truth,
+                        weight=torch.ones(len(truth)), batch_size=[len(truth)])
+    return evaluate_reward_model(model, scored)["accuracy"].item()
 
 
 class FeedbackHook(TrainerHookBase):
@@ -377,7 +392,8 @@ class FeedbackHook(TrainerHookBase):
         if candidates is None:
             return None
         wanted = min(self.queries_per_session, self.budget - self.queries_used)
-        chosen = candidates[select_queries(self.model, candidates, wanted, self.method, self.generator)]
+        picked = select_queries(self.model, candidates, wanted, self.method, self.generator)
+        chosen = candidates[picked]
         labels, keep = self.ask(chosen)
         new = TensorDict(
             observation=chosen["observation"], action=chosen["action"], label=labels.float(), weight=keep.float(),
@@ -388,10 +404,13 @@ class FeedbackHook(TrainerHookBase):
         relabel_buffer(self.buffer, self.reward)
         self.sessions += 1
         fit = evaluate_reward_model(self.model, self.labelled)
+        unchosen = torch.ones(len(candidates), dtype=torch.bool)
+        unchosen[picked] = False
         return {
             "feedback/queries": self.queries_used,
             "feedback/sessions": self.sessions,
             "feedback/label_accuracy": fit["accuracy"].item(),  # the model's agreement with every label so far
+            "feedback/true_return_accuracy": true_return_accuracy(self.model, candidates[unchosen]),
         }
 
     def __call__(self, batch: TensorDictBase) -> dict[str, float] | None:
