@@ -1,10 +1,14 @@
-"""scripts/feedback_queries.py: final success per method and query budget, Welch's p, fewest queries to a target."""
+"""scripts/feedback_queries.py (final success per method and query budget, Welch's p, fewest queries to a target)
+and scripts/feedback_reward_accuracy.py (a finished run's reward model against the env's returns)."""
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
+from pipeline.cli import check_command_line
 from pipeline.plot import Run
+from pipeline.rl.sac import make_sac_trainer, train_sac
 from tests.scripts import load_script
 
 
@@ -40,3 +44,25 @@ def test_queries_to_target_is_the_smallest_budget_whose_mean_reaches_it(script):
             for q, m, e in ((10, 0.5, 0.1), (25, 0.85, 0.2), (100, 0.9, 0.3))]
     (entry,) = script.queries_to_target(rows, target=0.8)
     assert entry == {"method": "a", "budgets run": "10 25 100", "train success >= 0.8": 25, "eval success >= 0.8": None}
+
+
+def test_reward_accuracy_of_a_finished_run_is_read_from_its_checkpoint_and_repeatable(tmp_path):
+    run_dir = tmp_path / "run"
+    (cfg,) = check_command_line("train", [
+        "+experiment=sac_pebble", "env.task=reach-v3", "env.num_envs=2", "env.max_episode_steps=100",
+        "collector.frames_per_batch=100", "collector.init_random_frames=100", "collector.total_frames=200",
+        "optim.utd_ratio=0.1", "buffer.batch_size=32", "buffer.capacity=1000", "model.hidden_sizes=[16,16]",
+        "eval.every_frames=0", "checkpoint.every_frames=100", "progress=false", "reward.preference.hidden_dim=8",
+        "feedback.every_frames=100", "feedback.queries_per_session=4", "feedback.budget=12", "feedback.num_candidates=20",
+        "feedback.epochs=2", f"run_dir={run_dir}"])
+    trained = train_sac(cfg)
+    model = trained.checkpoint.components["trainer_module.feedback"].model
+    script = load_script("feedback_reward_accuracy")
+    row = script.score_run(run_dir, pairs=30, seed=0)
+    assert (row["method"], row["queries"], row["seed"], row["frames"]) == ("sac-pebble", 8, cfg.seed, 200)
+    assert 0.0 <= row["true_return_accuracy"] <= 1.0
+    assert script.score_run(run_dir, pairs=30, seed=0) == row  # the same pairs, the same model: the same score
+    resumed = make_sac_trainer(cfg)  # what score_run rebuilds: the model the run ended with
+    for key, value in model.state_dict().items():
+        assert torch.equal(resumed.checkpoint.components["trainer_module.feedback"].model.state_dict()[key], value)
+    resumed.collector.shutdown()
