@@ -314,7 +314,7 @@ def test_gif_video_holds_the_frames(tmp_path):
     [
         ("bad_key=1", "unknown config key 'bad_key'"),
         ("env.task=window-opn-v3", "unknown task 'window-opn-v3'"),
-        ("reward.kind=learned", "unknown reward kind 'learned'; known kinds: env"),
+        ("reward.kind=learned", "reward.kind must be one of env, subgoal, got 'learned'"),
         ("optim.num_minibatches=3", "optim.num_minibatches=3 must divide collector.frames_per_batch=2048"),
         ("collector.frames_per_batch=2047", "must be a positive multiple of env.num_envs=4"),
         ("model.distribution=beta", "model.distribution must be one of normal, tanh_normal, got 'beta'"),
