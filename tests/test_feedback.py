@@ -150,6 +150,23 @@ def test_sessions_every_n_frames_until_the_budget_and_the_buffer_is_relabelled_e
     assert torch.equal(stored["next", "env_reward"].squeeze(-1), 1000 * stored["observation"][:, 0] + stored["observation"][:, 1])
 
 
+def test_reward_std_rescales_the_learned_reward_over_the_buffer_and_the_checkpoint_keeps_it():
+    trainer, buffer, hook, index = make_setup(reward_std=2.0)
+    collect(trainer, buffer, index, 0)
+    hook(collect(trainer, buffer, index, 1))
+    stored = buffer[:]["next", "reward"]
+    torch.testing.assert_close(stored.mean(), torch.tensor(0.0), atol=1e-4, rtol=0)
+    torch.testing.assert_close(stored.std(correction=0), torch.tensor(2.0), atol=1e-4, rtol=0)
+    raw = hook.model.mean(buffer[:]["observation"], buffer[:]["action"])
+    torch.testing.assert_close(stored, hook.reward.scale * raw + hook.reward.loc)  # the transform's own affine
+    scale, loc = hook.reward.scale, hook.reward.loc
+    state = hook.state_dict()
+    _, _, fresh, _ = make_setup(reward_std=2.0)
+    assert (fresh.reward.scale, fresh.reward.loc) == (2.0, 0.5)  # the setup's fixed affine until a session
+    fresh.load_state_dict(state)
+    assert (fresh.reward.scale, fresh.reward.loc) == pytest.approx((scale, loc))
+
+
 def test_adapt_re_adapts_the_meta_init_on_every_label_so_far():
     trainer, buffer, hook, index = make_setup(update="adapt")
     meta_init = copy.deepcopy(hook.model)

@@ -179,6 +179,7 @@ def narrow_reward_model(tmp_path_factory) -> Path:
         (["learner=sac", "feedback.budget=10"], "feedback.budget=10 needs reward.kind=preference"),
         (["reward.kind=preference"], "reward.kind must be one of env, subgoal, got 'preference'; rewardpipe train learner=sac"),
         (["+experiment=sac_pebble", "feedback.unsupervised_frames=1000"], "feedback.start_frame=2000 falls in the unsupervised phase"),
+        (["+experiment=sac_pebble", "feedback.reward_std=0"], "feedback.reward_std must be null or > 0, got 0.0"),
     ],
 )
 def test_bad_config_is_one_line_before_training(overrides, message, tmp_path, capsys):

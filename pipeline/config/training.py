@@ -320,6 +320,7 @@ class FeedbackConfig:
     lr: float = MISSING
     unsupervised_frames: int = MISSING
     entropy_k: int = MISSING
+    reward_std: Optional[float] = None  # a default: settings of runs from before this key match on resume
     human: HumanFeedbackConfig = field(default_factory=HumanFeedbackConfig)
 
 

@@ -219,6 +219,10 @@ class FeedbackHook(TrainerHookBase):
         recent_frames (int): the newest transitions segments are drawn from.
         adapt_steps, adapt_lr: the ``adapt`` rule's SGD steps and step size.
         epochs, batch_size, lr: the ``train`` rule's Adam epochs, pairs per step, step size.
+        reward_std (float, optional): after each update, the reward's ``scale`` and ``loc`` are set so that
+            the learned reward has mean 0 and this standard deviation over the replay buffer (a
+            Bradley-Terry model is fit up to its scale, which SAC's entropy bonus is not). ``None``
+            keeps the ``scale`` and ``loc`` the reward was built with. Defaults to ``None``.
         seed (int): seeds candidates, uniform selection, noisy teachers and minibatches.
         live (LiveSegments, optional): for a labeler that shows the segments (``label(..., queries=)``,
             :class:`~pipeline.labelling.HumanLabeler`); the buffer must then hold ``mujoco_state``.
@@ -244,6 +248,7 @@ class FeedbackHook(TrainerHookBase):
         epochs: int = 50,
         batch_size: int = 128,
         lr: float = 3e-4,
+        reward_std: float | None = None,
         seed: int = 0,
         live=None,
     ):
@@ -257,6 +262,8 @@ class FeedbackHook(TrainerHookBase):
             )
         if num_candidates < queries_per_session:
             raise ValueError(f"num_candidates={num_candidates} must be >= queries_per_session={queries_per_session}")
+        if reward_std is not None and not reward_std > 0:
+            raise ValueError(f"reward_std must be None or > 0, got {reward_std}")
         if not callable(getattr(labeler, "label", None)):
             raise ValueError(f"the labeler must have a label(rewards_pair) method, got {type(labeler).__name__}")
         self.buffer, self.reward, self.labeler, self.live = buffer, reward, labeler, live
@@ -267,6 +274,7 @@ class FeedbackHook(TrainerHookBase):
         self.segment_length, self.num_candidates, self.recent_frames = segment_length, num_candidates, recent_frames
         self.adapt_steps, self.adapt_lr = adapt_steps, adapt_lr
         self.epochs, self.batch_size, self.lr = epochs, batch_size, lr
+        self.reward_std = reward_std
         self.generator = torch.Generator().manual_seed(seed)
         self.next_frame = start_frame
         self.sessions = 0
@@ -331,6 +339,8 @@ class FeedbackHook(TrainerHookBase):
         for name in ("adapt_lr", "lr"):
             if not getattr(fb, name) > 0:
                 raise ValueError(f"feedback.{name} must be > 0, got {getattr(fb, name)}")
+        if fb.reward_std is not None and not fb.reward_std > 0:
+            raise ValueError(f"feedback.reward_std must be null or > 0, got {fb.reward_std}")
 
     @classmethod
     def from_config(cls, cfg, buffer: ReplayBuffer, reward) -> FeedbackHook:
@@ -344,7 +354,7 @@ class FeedbackHook(TrainerHookBase):
             start_frame=fb.start_frame, queries_per_session=fb.queries_per_session, budget=fb.budget,
             method=fb.method, segment_length=fb.segment_length, num_candidates=fb.num_candidates,
             recent_frames=fb.recent_frames, adapt_steps=fb.adapt_steps, adapt_lr=fb.adapt_lr, epochs=fb.epochs,
-            batch_size=fb.batch_size, lr=fb.lr, seed=cfg.seed,
+            batch_size=fb.batch_size, lr=fb.lr, reward_std=fb.reward_std, seed=cfg.seed,
         )
 
     @property
@@ -386,6 +396,18 @@ class FeedbackHook(TrainerHookBase):
         for _ in range(self.epochs):
             fit_epoch(loss_fn, optimizer, self.labelled, self.batch_size, self.generator)
 
+    def standardise_reward(self, chunk_size: int = 65536) -> None:
+        """Set the reward's ``scale`` and ``loc`` so that its values over the buffer have mean 0 and std ``reward_std``."""
+        storage, total, squares, count = self.buffer.storage, 0.0, 0.0, 0
+        for index in torch.arange(len(self.buffer)).split(chunk_size):
+            chunk = storage.get(index)
+            raw = self.model.mean(chunk["observation"], chunk["action"]).detach().double()
+            total, squares, count = total + raw.sum().item(), squares + raw.square().sum().item(), count + raw.numel()
+        mean = total / count
+        std = math.sqrt(max(squares / count - mean**2, 0.0))
+        self.reward.scale = self.reward_std / max(std, 1e-8)
+        self.reward.loc = -self.reward.scale * mean
+
     def session(self) -> dict[str, float] | None:
         """Ask, label, update the reward, relabel the buffer; the session's metrics (``None`` if no segments yet)."""
         candidates = self.candidates()
@@ -401,6 +423,8 @@ class FeedbackHook(TrainerHookBase):
         )
         self.labelled = torch.cat([self.labelled, new])
         self.update_reward()
+        if self.reward_std is not None:
+            self.standardise_reward()
         relabel_buffer(self.buffer, self.reward)
         self.sessions += 1
         fit = evaluate_reward_model(self.model, self.labelled)
@@ -429,6 +453,7 @@ class FeedbackHook(TrainerHookBase):
             "generator": self.generator.get_state(),
             "labelled": self.labelled.to_dict(),
             "reward_model": self.model.state_dict(),
+            "reward_affine": torch.tensor([self.reward.scale, self.reward.loc], dtype=torch.float64),
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -436,6 +461,8 @@ class FeedbackHook(TrainerHookBase):
         self.generator.set_state(state_dict["generator"])
         self.labelled = TensorDict(state_dict["labelled"], batch_size=[len(state_dict["labelled"]["label"])])
         self.model.load_state_dict(state_dict["reward_model"])
+        if "reward_affine" in state_dict:  # checkpoints from before reward_std hold the config's scale and loc
+            self.reward.scale, self.reward.loc = (float(value) for value in state_dict["reward_affine"])
 
     def register(self, trainer: Trainer, name: str = "feedback") -> None:
         self._trainer = trainer
