@@ -3,7 +3,7 @@
 Reads SAC runs with online feedback (``rewardpipe train +experiment=sac_pebble|sac_few_shot feedback.budget=B``),
 groups them by ``name`` and ``feedback.budget``, and gives per method and budget the mean ± std over seeds of
 the training episodes' success over the last ``--last`` fraction of frames and of the deterministic evaluations
-in that window, Welch's p of each method against ``--baseline`` at the same budget, and the fewest queries
+in that window (and the env return there), Welch's p of each method against ``--baseline`` at the same budget, and the fewest queries
 with which each method's mean reaches ``--target``. Writes ``table.csv``, ``queries_to_target.csv`` and the
 figure (PNG, PDF) into ``--out``; prints both tables as markdown.
 
@@ -20,7 +20,8 @@ from matplotlib.figure import Figure
 from pipeline.io import write_csv_atomic
 from pipeline.plot import load_runs, save_figure, welch_p, window_mean
 
-METRICS = {"train success": "train/episode_success", "eval success": "eval/success_rate"}
+METRICS = {"train success": "train/episode_success", "eval success": "eval/success_rate", "env return": "train/episode_return"}
+SUCCESS = ("train success", "eval success")  # what the target is about; the env return tells runs apart when none succeeds
 
 
 def summarise(runs, last: float, baseline: str) -> list[dict]:
@@ -58,7 +59,7 @@ def queries_to_target(rows: list[dict], target: float) -> list[dict]:
     for method in sorted({row["method"] for row in rows}):
         own = sorted((row for row in rows if row["method"] == method), key=lambda row: row["queries"])
         entry = {"method": method, "budgets run": " ".join(str(row["queries"]) for row in own)}
-        for label in METRICS:
+        for label in SUCCESS:
             reached = [row["queries"] for row in own if (row[f"{label} mean"] or 0.0) >= target]
             entry[f"{label} >= {target}"] = reached[0] if reached else None
         out.append(entry)
@@ -75,15 +76,17 @@ def _markdown(rows: list[dict]) -> str:
 
 
 def figure(rows: list[dict], title: str | None) -> Figure:
-    fig = Figure(figsize=(9.6, 3.8), layout="constrained")
-    for axes, label in zip(fig.subplots(1, len(METRICS), sharey=True), METRICS):
+    fig = Figure(figsize=(13.0, 3.8), layout="constrained")
+    for axes, label in zip(fig.subplots(1, len(METRICS)), METRICS):
         for method in sorted({row["method"] for row in rows}):
             own = sorted((row for row in rows if row["method"] == method), key=lambda row: row["queries"])
             queries = [row["queries"] for row in own]
             mean = np.array([row[f"{label} mean"] for row in own], dtype=float)
             std = np.array([row[f"{label} std"] for row in own], dtype=float)
-            axes.errorbar(queries, mean, yerr=std, marker="o", capsize=3, label=f"{method} ({own[0]['seeds']} seeds)")
-        axes.set(xscale="log", xlabel="queries (oracle teacher)", ylabel=f"final {label}", ylim=(-0.05, 1.05), title=label)
+            axes.errorbar(queries, mean, yerr=std, marker="o", capsize=3, label=method)  # seeds per point: table.csv
+        axes.set(xscale="log", xlabel="queries (oracle teacher)", ylabel=f"final {label}", title=label)
+        if label in SUCCESS:
+            axes.set_ylim(-0.05, 1.05)
         axes.grid(alpha=0.3)
         axes.legend(fontsize="small")
     if title:
@@ -99,11 +102,18 @@ def main() -> None:
     parser.add_argument("--baseline", default="sac-pebble")
     parser.add_argument("--target", type=float, default=0.8)
     parser.add_argument("--title", default=None)
+    parser.add_argument("--min-frames", type=int, default=0, help="leave out runs that have not logged this many frames yet")
     args = parser.parse_args()
     if not 0 < args.last <= 1:
         parser.error(f"--last must be in (0, 1], got {args.last}")
 
     runs = load_runs(runs_glob=args.runs_glob, group_by=["name", "feedback.budget"], metrics=list(METRICS.values()))
+    unfinished = [run for run in runs if run.curves["train/episode_success"][0].max() < args.min_frames]
+    for run in unfinished:
+        print(f"left out (fewer than {args.min_frames} frames logged): {run.path}")
+    runs = [run for run in runs if run not in unfinished]
+    if not runs:
+        parser.error(f"no run under {args.runs_glob!r} has logged {args.min_frames} frames")
     rows = summarise(runs, args.last, args.baseline)
     reached = queries_to_target(rows, args.target)
     args.out.mkdir(parents=True, exist_ok=True)

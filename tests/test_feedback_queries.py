@@ -22,7 +22,8 @@ def _run(method: str, budget: int, seed: int, late_success: float) -> Run:
     frames = np.arange(0, 101, 10, dtype=float)
     success = np.where(frames >= 90, late_success, 0.0)
     return Run(Path(f"/runs/{method}-q{budget}-seed{seed}"), (method, str(budget)), seed,
-               {"train/episode_success": (frames, success), "eval/success_rate": (frames, success / 2)})
+               {"train/episode_success": (frames, success), "eval/success_rate": (frames, success / 2),
+                "train/episode_return": (frames, 1000 * success)})
 
 
 def test_rows_average_the_last_window_per_method_and_budget(script):
@@ -33,7 +34,7 @@ def test_rows_average_the_last_window_per_method_and_budget(script):
     assert set(rows) == {("sac-pebble", 10), ("sac-few-shot", 10), ("sac-few-shot", 25)}
     few = rows["sac-few-shot", 10]
     assert few["seeds"] == 2 and few["train success mean"] == pytest.approx(0.95) and few["train success std"] == pytest.approx(0.05)
-    assert few["eval success mean"] == pytest.approx(0.475)
+    assert few["eval success mean"] == pytest.approx(0.475) and few["env return mean"] == pytest.approx(950.0)
     assert few["train success p vs sac-pebble"] < 0.05  # 0.95 +- 0.05 against 0.1 +- 0.1
     assert rows["sac-pebble", 10]["train success p vs sac-pebble"] is None
     assert rows["sac-few-shot", 25]["train success p vs sac-pebble"] is None  # no PEBBLE runs at 25
