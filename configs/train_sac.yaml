@@ -78,7 +78,7 @@ feedback:                 # online preference feedback (pipeline/rl/feedback.py)
   entropy_k: 5            # the bonus is the distance to the k-th nearest stored observation (PEBBLE: 5)
   reward_std: null        # after each update, rescale the learned reward to mean 0 and this std over the buffer
                           # (null: keep reward.preference.scale/loc). A Bradley-Terry model is fit up to its scale:
-                          # the learned rewards of door-close runs had std 0.24-0.46 where the env's has ~2
+                          # few-shot door-close runs' rewards had std ~0.25 where the env's had ~2 (README)
   human:                  # teacher=human: a person labels each session in the browser while training waits (pipeline/labelling)
     host: 127.0.0.1       # address of the labelling page (127.0.0.1: this machine only)
     port: 8765            # its port (0: any free port, printed at the start)

@@ -4,7 +4,9 @@ Rebuilds each run from its ``config.yaml`` and last checkpoint (TorchRL's Traine
 draws ``--pairs`` random pairs of segments from the newest ``feedback.recent_frames`` transitions of its replay
 buffer, and scores the learned reward against the env's returns of those segments
 (:func:`pipeline.rl.feedback.true_return_accuracy`: what ``feedback/true_return_accuracy`` logs at each session
-of newer runs). One CSV row per run; the last line of stdout is one JSON object per method.
+of newer runs); and, over the whole buffer, the per-step correlation of the learned reward with the env's and
+both rewards' standard deviations (a Bradley-Terry model is fit up to its scale). One CSV row per run; the last
+line of stdout is one JSON object per method.
 
     python scripts/feedback_reward_accuracy.py 'runs/sac-feedback/door-close-v3/*' --out runs/sac-feedback/door-close-v3-reward-accuracy.csv
 """
@@ -32,8 +34,12 @@ def score_run(run_dir: Path, pairs: int, seed: int) -> dict:
     hook = trainer.checkpoint.components["trainer_module.feedback"]  # the FeedbackHook, as resumed
     hook.num_candidates, hook.generator = pairs, torch.Generator().manual_seed(seed)
     candidates = hook.candidates()
+    stored = trainer.replay_buffer[:]
+    learned, env = stored["next", "reward"].flatten(), stored["next", "env_reward"].flatten()
     row = {"run": str(run_dir), "method": cfg.name, "queries": hook.queries_used, "seed": cfg.seed,
-           "frames": trainer.collected_frames, "true_return_accuracy": true_return_accuracy(hook.model, candidates)}
+           "frames": trainer.collected_frames, "true_return_accuracy": true_return_accuracy(hook.model, candidates),
+           "step_correlation": torch.corrcoef(torch.stack([learned, env]))[0, 1].item(),
+           "learned_reward_std": learned.std().item(), "env_reward_std": env.std().item()}
     trainer.collector.shutdown()
     return row
 
@@ -57,8 +63,9 @@ def main() -> None:
     for row in rows:
         summary.setdefault(f"{row['method']} q{row['queries']}", []).append(row["true_return_accuracy"])
     for row in rows:
-        print(f"{row['method']} q{row['queries']} seed {row['seed']} at {row['frames']} frames: "
-              f"{row['true_return_accuracy']:.3f}")
+        print(f"{row['method']} q{row['queries']} seed {row['seed']} at {row['frames']} frames: accuracy "
+              f"{row['true_return_accuracy']:.3f}, per-step correlation {row['step_correlation']:.2f}, reward std "
+              f"{row['learned_reward_std']:.2f} (env {row['env_reward_std']:.2f})")
     print(json.dumps({key: {"mean": round(float(np.mean(v)), 3), "std": round(float(np.std(v)), 3), "runs": len(v)}
                       for key, v in sorted(summary.items())}))
 

@@ -61,7 +61,8 @@ def test_reward_accuracy_of_a_finished_run_is_read_from_its_checkpoint_and_repea
     script = load_script("feedback_reward_accuracy")
     row = script.score_run(run_dir, pairs=30, seed=0)
     assert (row["method"], row["queries"], row["seed"], row["frames"]) == ("sac-pebble", 8, cfg.seed, 200)
-    assert 0.0 <= row["true_return_accuracy"] <= 1.0
+    assert 0.0 <= row["true_return_accuracy"] <= 1.0 and -1.0 <= row["step_correlation"] <= 1.0
+    assert row["learned_reward_std"] > 0 and row["env_reward_std"] > 0
     assert script.score_run(run_dir, pairs=30, seed=0) == row  # the same pairs, the same model: the same score
     resumed = make_sac_trainer(cfg)  # what score_run rebuilds: the model the run ended with
     for key, value in model.state_dict().items():
