@@ -6,7 +6,7 @@ composed config into the dataclass, which checks ranges and cross-section rules 
 rule's owner: a transform, a hook, a builder); with ``preflight=True`` it also runs the
 ``preflight(cfg)`` of the schema's ``job`` module, the checks that read disk (datasets' metadata,
 checkpoints, run dirs) or estimate memory, once per job, before the job starts (``rewardpipe``
-does so for every sweep combination). The schemas import no job module.
+does so for every sweep combination). The schemas import no job module for it (their range checks ask owners, e.g. set_build.check_backend).
 """
 from __future__ import annotations
 
