@@ -79,6 +79,10 @@ feedback:                 # online preference feedback (pipeline/rl/feedback.py)
   reward_std: null        # after each update, rescale the learned reward to mean 0 and this std over the buffer
                           # (null: keep reward.preference.scale/loc). A Bradley-Terry model is fit up to its scale:
                           # few-shot door-close runs' rewards had std ~0.25 where the env's had ~2 (README)
+  prior_set: null         # the report's prior-policy data: a preference set whose valid_prior split holds env.task's
+                          # expert episodes; candidate pairs then also set recent segments against expert ones
+                          # (null: the agent's segments only, PEBBLE's and HS22's loop)
+  prior_fraction: 0.5     # with prior_set: the fraction of candidate pairs whose second segment is an expert's
   human:                  # teacher=human: a person labels each session in the browser while training waits (pipeline/labelling)
     host: 127.0.0.1       # address of the labelling page (127.0.0.1: this machine only)
     port: 8765            # its port (0: any free port, printed at the start)

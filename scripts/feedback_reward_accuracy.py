@@ -5,10 +5,14 @@ draws ``--pairs`` random pairs of segments from the newest ``feedback.recent_fra
 buffer, and scores the learned reward against the env's returns of those segments
 (:func:`pipeline.rl.feedback.true_return_accuracy`: what ``feedback/true_return_accuracy`` logs at each session
 of newer runs); and, over the whole buffer, the per-step correlation of the learned reward with the env's and
-both rewards' standard deviations (a Bradley-Terry model is fit up to its scale). One CSV row per run; the last
-line of stdout is one JSON object per method.
+both rewards' standard deviations (a Bradley-Terry model is fit up to its scale). With ``--expert-set`` (a
+preference set holding the run's task), also whether the learned reward prefers the scripted expert's episodes
+to the agent's last complete ones: if it does, SAC failing to succeed is a search problem; if it does not, the
+reward itself pays more for what the agent does than for solving the task. One CSV row per run; the last line of
+stdout is one JSON object per method.
 
-    python scripts/feedback_reward_accuracy.py 'runs/sac-feedback/door-close-v3/*' --out runs/sac-feedback/door-close-v3-reward-accuracy.csv
+    python scripts/feedback_reward_accuracy.py 'runs/sac-feedback/door-close-v3/*' --out runs/sac-feedback/door-close-v3-reward-accuracy.csv \
+        --expert-set data/preference_sets/seed0-goals5
 """
 from __future__ import annotations
 
@@ -21,12 +25,37 @@ import numpy as np
 import torch
 
 from pipeline.config import to_config
+from pipeline.data.preference_sets import load_task_episodes
+from pipeline.experts import POLICY_LABELS
 from pipeline.io import read_config_yaml, write_csv_atomic
 from pipeline.rl.feedback import true_return_accuracy
 from pipeline.rl.sac import make_sac_trainer
 
 
-def score_run(run_dir: Path, pairs: int, seed: int) -> dict:
+def agent_episodes(stored, episode_steps: int, count: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Learned and env returns ``[count]`` of the newest ``count`` complete episodes of a flat buffer dump."""
+    ids, inverse, lengths = torch.unique(stored["episode"].flatten(), return_inverse=True, return_counts=True)
+    returns = {key: torch.zeros(len(ids), dtype=torch.float64).index_add_(0, inverse, stored["next", key].flatten().double())
+               for key in ("reward", "env_reward")}
+    newest = torch.nonzero(lengths == episode_steps).flatten()[-count:]  # unique() sorts ids, and ids grow with time
+    return returns["reward"][newest], returns["env_reward"][newest]
+
+
+def expert_comparison(reward, stored, task: str, expert_set: Path, episode_steps: int, count: int = 8) -> dict:
+    """How often the learned return of a scripted expert episode beats that of one of the agent's last ``count``."""
+    episodes = load_task_episodes(expert_set, "valid", task)
+    expert = episodes[episodes["policy"][:, 0, 0] == POLICY_LABELS.index("expert")]
+    expert_learned = reward.learned_reward(expert["observation"], expert["action"]).squeeze(-1).double().sum(-1)
+    agent_learned, agent_env = agent_episodes(stored, episode_steps, count)
+    if not len(agent_learned):
+        raise ValueError(f"the buffer holds no complete {episode_steps}-step episode")
+    return {"expert_preferred": (expert_learned[:, None] > agent_learned[None, :]).double().mean().item(),
+            "expert_learned_return": expert_learned.mean().item(), "agent_learned_return": agent_learned.mean().item(),
+            "expert_env_return": expert["next", "reward"].double().sum((-2, -1)).mean().item(),
+            "agent_env_return": agent_env.mean().item()}
+
+
+def score_run(run_dir: Path, pairs: int, seed: int, expert_set: Path | None = None) -> dict:
     """The run's method, budget, seed, frames and its final reward model's accuracy on ``pairs`` random pairs."""
     cfg = to_config("train", read_config_yaml(run_dir / "config.yaml"))
     cfg.progress = False
@@ -40,6 +69,8 @@ def score_run(run_dir: Path, pairs: int, seed: int) -> dict:
            "frames": trainer.collected_frames, "true_return_accuracy": true_return_accuracy(hook.model, candidates),
            "step_correlation": torch.corrcoef(torch.stack([learned, env]))[0, 1].item(),
            "learned_reward_std": learned.std().item(), "env_reward_std": env.std().item()}
+    if expert_set is not None:
+        row |= expert_comparison(hook.reward, stored, cfg.env.task, expert_set, cfg.env.max_episode_steps)
     trainer.collector.shutdown()
     return row
 
@@ -50,14 +81,16 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True, help="the CSV written")
     parser.add_argument("--pairs", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--expert-set", type=Path, help="a preference set whose valid split holds the runs' task")
     args = parser.parse_args()
     if args.pairs < 1:
         parser.error(f"--pairs must be >= 1, got {args.pairs}")
-    runs = sorted(Path(path) for path in glob.glob(args.runs_glob) if (Path(path) / "config.yaml").is_file())
+    runs = sorted(Path(path) for path in glob.glob(args.runs_glob)
+                  if (Path(path) / "config.yaml").is_file() and any((Path(path) / "checkpoints").glob("checkpoint-*")))
     if not runs:
-        parser.error(f"no run dir with a config.yaml matches {args.runs_glob!r}")
+        parser.error(f"no run dir with a config.yaml and a checkpoint matches {args.runs_glob!r}")
     torch.set_num_threads(1)
-    rows = [score_run(run, args.pairs, args.seed) for run in runs]
+    rows = [score_run(run, args.pairs, args.seed, args.expert_set) for run in runs]
     write_csv_atomic(args.out, rows)
     summary = {}
     for row in rows:
@@ -65,7 +98,10 @@ def main() -> None:
     for row in rows:
         print(f"{row['method']} q{row['queries']} seed {row['seed']} at {row['frames']} frames: accuracy "
               f"{row['true_return_accuracy']:.3f}, per-step correlation {row['step_correlation']:.2f}, reward std "
-              f"{row['learned_reward_std']:.2f} (env {row['env_reward_std']:.2f})")
+              f"{row['learned_reward_std']:.2f} (env {row['env_reward_std']:.2f})"
+              + (f", expert preferred {row['expert_preferred']:.2f} (learned return {row['expert_learned_return']:.0f} "
+                 f"vs the agent's {row['agent_learned_return']:.0f}; env {row['expert_env_return']:.0f} vs "
+                 f"{row['agent_env_return']:.0f})" if "expert_preferred" in row else ""))
     print(json.dumps({key: {"mean": round(float(np.mean(v)), 3), "std": round(float(np.std(v)), 3), "runs": len(v)}
                       for key, v in sorted(summary.items())}))
 

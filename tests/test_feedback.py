@@ -135,6 +135,37 @@ def test_a_session_logs_the_models_accuracy_on_its_unchosen_candidates():
     assert 0.0 <= out["feedback/true_return_accuracy"] <= 1.0
 
 
+def prior_episodes(count: int = 3, steps: int = 12) -> TensorDict:
+    """Expert episodes told apart from the buffer's: observation[0] = -1, env reward 10,000 + step."""
+    observation = torch.randn(count, steps, 39, generator=torch.Generator().manual_seed(7))
+    observation[..., 0] = -1.0
+    reward = (10_000 + torch.arange(steps)).float().expand(count, steps).unsqueeze(-1)
+    return TensorDict(observation=observation, action=torch.zeros(count, steps, 4),
+                      next=TensorDict(env_reward=reward.clone(), batch_size=[count, steps]), batch_size=[count, steps])
+
+
+def test_prior_episodes_fill_the_second_segment_of_a_fraction_of_the_candidates():
+    trainer, buffer, hook, index = make_setup(prior_episodes=prior_episodes(), prior_fraction=0.2)
+    collect(trainer, buffer, index, 0)
+    candidates = hook.candidates()
+    assert hook.prior_pairs == 6 and candidates["from_prior"].tolist() == [False] * 24 + [True] * 6
+    first, second = candidates["observation"][..., 0].unbind(1)  # [C, k] each
+    assert (first >= 0).all() and (second[:24] >= 0).all() and (second[24:] == -1).all()
+    steps = candidates["next", "env_reward"][24:, 1].squeeze(-1) - 10_000  # the prior segments' own steps
+    assert (steps.diff(dim=-1) == 1).all() and (steps[:, 0] <= 12 - 5).all()  # whole segments of one episode
+    out = hook(collect(trainer, buffer, index, 1))
+    assert out["feedback/queries"] == 10  # the oracle prefers every expert segment (env reward 10,000+)
+    (shown,) = hook.labeler.shown
+    expert = shown[:, 1, 0] >= 10_000
+    assert torch.equal(hook.labelled["label"][expert], torch.zeros(int(expert.sum())))
+
+
+def test_without_prior_episodes_no_candidate_is_marked_prior():
+    trainer, buffer, hook, index = make_setup()
+    collect(trainer, buffer, index, 0)
+    assert hook.prior_pairs == 0 and not hook.candidates()["from_prior"].any()
+
+
 def test_sessions_every_n_frames_until_the_budget_and_the_buffer_is_relabelled_exactly():
     trainer, buffer, hook, index = make_setup()
     initial = copy.deepcopy(hook.model.state_dict())
@@ -212,6 +243,8 @@ def test_state_entropy_bonus_is_the_scaled_kth_neighbour_distance_until_its_last
         (dict(num_candidates=4), "num_candidates=4 must be >= queries_per_session=10"),
         (dict(labeler=object()), "the labeler must have a label(rewards_pair) method, got object"),
         (dict(update="finetune"), "update must be one of adapt, train, got 'finetune'"),
+        (dict(prior_episodes=prior_episodes(), prior_fraction=1.5), "prior_fraction must be in (0, 1], got 1.5"),
+        (dict(prior_episodes=prior_episodes(steps=4)), "prior episodes of 4 steps are shorter than segment_length=5"),
     ],
 )
 def test_bad_feedback_settings_are_one_line_errors(overrides, message):

@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
 
 from pipeline.cli import check_command_line
 from pipeline.plot import Run
@@ -68,3 +69,43 @@ def test_reward_accuracy_of_a_finished_run_is_read_from_its_checkpoint_and_repea
     for key, value in model.state_dict().items():
         assert torch.equal(resumed.checkpoint.components["trainer_module.feedback"].model.state_dict()[key], value)
     resumed.collector.shutdown()
+
+
+def test_agent_episodes_are_the_newest_complete_ones_with_both_returns():
+    script = load_script("feedback_reward_accuracy")
+    episode = torch.tensor([5, 5, 5, 9, 9, 9, 12, 12]).unsqueeze(-1)  # 12 is still running
+    stored = TensorDict(episode=episode, next=TensorDict(reward=torch.arange(8.0).unsqueeze(-1),
+                                                         env_reward=torch.ones(8, 1), batch_size=[8]), batch_size=[8])
+    learned, env = script.agent_episodes(stored, episode_steps=3, count=1)
+    assert learned.tolist() == [3 + 4 + 5] and env.tolist() == [3]
+    learned, _ = script.agent_episodes(stored, episode_steps=3, count=5)
+    assert learned.tolist() == [0 + 1 + 2, 3 + 4 + 5]
+
+
+class FirstFeatureReward:
+    """A stand-in PreferenceReward whose reward is the observation's first entry."""
+
+    def learned_reward(self, observation, action):
+        return observation[..., :1]
+
+
+def test_expert_comparison_ranks_the_sets_expert_episodes_against_the_agents(tmp_path):
+    from pipeline.data import build_preference_set
+    from pipeline.data.preference_sets import PreferenceSetRecipe, load_task_episodes
+
+    root = tmp_path / "set"
+    build_preference_set(root, PreferenceSetRecipe(train_tasks=("push-v3",), valid_tasks=("reach-v3",), num_goals=1,
+                                                   policy_mix={"expert": 2, "random": 1}, num_envs=3,
+                                                   max_episode_steps=20), progress=False)
+    episodes = load_task_episodes(root, "valid", "reach-v3")
+    expert = episodes[episodes["policy"][:, 0, 0] == 0]
+    expert_learned = expert["observation"][..., 0].double().sum(-1)  # [2]
+    threshold = expert_learned.mean().item() / 20  # an agent episode paying the mean, per step: one expert above
+    steps = torch.full((20, 1), threshold)
+    stored = TensorDict(episode=torch.zeros(20, 1, dtype=torch.long),
+                        next=TensorDict(reward=steps, env_reward=torch.zeros(20, 1), batch_size=[20]), batch_size=[20])
+    result = load_script("feedback_reward_accuracy").expert_comparison(FirstFeatureReward(), stored, "reach-v3", root, 20)
+    assert result["expert_preferred"] == pytest.approx((expert_learned > 20 * threshold).double().mean().item())
+    assert result["expert_learned_return"] == pytest.approx(expert_learned.mean().item())
+    assert result["agent_learned_return"] == pytest.approx(20 * threshold) and result["agent_env_return"] == 0.0
+    assert result["expert_env_return"] == pytest.approx(expert["next", "reward"].double().sum().item() / 2)

@@ -180,6 +180,8 @@ def narrow_reward_model(tmp_path_factory) -> Path:
         (["reward.kind=preference"], "reward.kind must be one of env, subgoal, got 'preference'; rewardpipe train learner=sac"),
         (["+experiment=sac_pebble", "feedback.unsupervised_frames=1000"], "feedback.start_frame=2000 falls in the unsupervised phase"),
         (["+experiment=sac_pebble", "feedback.reward_std=0"], "feedback.reward_std must be null or > 0, got 0.0"),
+        (["+experiment=sac_pebble", "feedback.prior_fraction=0"], "feedback.prior_fraction must be in (0, 1], got 0.0"),
+        (["+experiment=sac_pebble", "feedback.prior_set=/nonexistent/set"], "no preference set at /nonexistent/set"),
     ],
 )
 def test_bad_config_is_one_line_before_training(overrides, message, tmp_path, capsys):
@@ -195,6 +197,28 @@ def test_a_reward_model_of_other_input_size_is_refused_before_training(narrow_re
     (err,) = capsys.readouterr().err.strip().splitlines()
     assert "takes observation 38 + action 4 = 42 inputs, drawer-open-v3 gives observation 39 + action 4 = 43" in err
     assert not (tmp_path / "run").exists()
+
+
+def test_prior_set_puts_the_tasks_expert_episodes_into_the_feedback_candidates(tmp_path):
+    """feedback.prior_set: the task's valid_prior episodes, their env reward as ``env_reward``, meet recent segments."""
+    from pipeline.data import build_preference_set
+    from pipeline.data.preference_sets import PreferenceSetRecipe, load_task_episodes
+
+    root = tmp_path / "set"
+    build_preference_set(root, PreferenceSetRecipe(train_tasks=("push-v3",), valid_tasks=("reach-v3",), num_goals=1,
+                                                   policy_mix={"random": 1}, prior_policy_mix={"expert": 2}, num_envs=2,
+                                                   max_episode_steps=50), progress=False)
+    cfg = small_config(tmp_path / "run", "+experiment=sac_pebble", "reward.preference.hidden_dim=8",
+                       "collector.total_frames=200", "feedback.every_frames=100", "feedback.queries_per_session=4",
+                       "feedback.budget=8", "feedback.num_candidates=20", "feedback.epochs=1", "feedback.prior_fraction=0.25",
+                       f"feedback.prior_set={root}", "eval.every_frames=0")
+    hook = train_sac(cfg).checkpoint.components["trainer_module.feedback"]
+    expert = load_task_episodes(root, "valid_prior", "reach-v3")
+    assert hook.queries_used == 8 and hook.prior_pairs == 5
+    assert torch.equal(hook.prior_episodes["next", "env_reward"], expert["next", "reward"])
+    candidates = hook.candidates()
+    prior = candidates[candidates["from_prior"]]
+    assert len(prior) == 5 and torch.isin(prior["observation"][:, 1, 0, 0], expert["observation"][..., 0]).all()
 
 
 def test_learned_reward_labels_every_stored_transition_with_the_model(tmp_path):

@@ -320,7 +320,9 @@ class FeedbackConfig:
     lr: float = MISSING
     unsupervised_frames: int = MISSING
     entropy_k: int = MISSING
-    reward_std: Optional[float] = None  # a default: settings of runs from before this key match on resume
+    reward_std: Optional[float] = None  # defaults: settings of runs from before these keys match on resume
+    prior_set: Optional[str] = None
+    prior_fraction: float = 0.5
     human: HumanFeedbackConfig = field(default_factory=HumanFeedbackConfig)
 
 

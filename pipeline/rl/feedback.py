@@ -6,7 +6,9 @@ runs one feedback session:
 1. candidate pairs of ``segment_length``-step segments from the replay buffer's most
    recent ``recent_frames`` transitions, never crossing an episode boundary (segments are
    found by sorting the rows by ``episode`` and ``step_count``, which :class:`EpisodeIndex`
-   stores with every transition);
+   stores with every transition); with ``prior_episodes`` (the report's prior-policy data:
+   clean expert episodes of the task), a ``prior_fraction`` of the pairs set a recent segment
+   against a segment of a prior episode, so the labels also say what solving the task looks like;
 2. the ``queries_per_session`` most informative of them by ``method`` (uniform,
    disagreement or entropy: :func:`~pipeline.preferences.query_selection.select_queries`);
 3. labels from the labeler on the env's true rewards of both segments (a simulated
@@ -38,12 +40,16 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import ReplayBuffer
 from torchrl.trainers import Trainer, TrainerHookBase
 
+from pipeline.data.preference_sets import load_task_episodes
 from pipeline.envs import MUJOCO_STATE_KEY
 from pipeline.meta.algorithms import adapt
 from pipeline.preferences.query_selection import QUERY_METHODS, select_queries
 from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model, fit_epoch
 
 __all__ = ["EpisodeIndex", "FeedbackHook", "human_labeler", "StateEntropyReward", "UPDATE_RULES", "segment_starts_in", "relabel_buffer", "true_return_accuracy"]
+
+#: What a segment carries to the labeler and the reward update.
+SEGMENT_KEYS = ("observation", "action", ("next", "env_reward"))
 
 #: ``adapt``: the report's few-shot SGD steps from the meta-init; ``train``: PEBBLE's Adam epochs.
 UPDATE_RULES = ("adapt", "train")
@@ -223,6 +229,11 @@ class FeedbackHook(TrainerHookBase):
             the learned reward has mean 0 and this standard deviation over the replay buffer (a
             Bradley-Terry model is fit up to its scale, which SAC's entropy bonus is not). ``None``
             keeps the ``scale`` and ``loc`` the reward was built with. Defaults to ``None``.
+        prior_episodes (TensorDict, optional): ``[E, T]`` episodes of a prior policy on the task
+            (``observation``, ``action``, ``("next", "env_reward")``), e.g. a preference set's
+            ``valid_prior`` split; ``None``: every segment is the agent's. Defaults to ``None``.
+        prior_fraction (float): with ``prior_episodes``, the fraction of candidate pairs whose second
+            segment is a prior episode's. Defaults to 0.5.
         seed (int): seeds candidates, uniform selection, noisy teachers and minibatches.
         live (LiveSegments, optional): for a labeler that shows the segments (``label(..., queries=)``,
             :class:`~pipeline.labelling.HumanLabeler`); the buffer must then hold ``mujoco_state``.
@@ -249,6 +260,8 @@ class FeedbackHook(TrainerHookBase):
         batch_size: int = 128,
         lr: float = 3e-4,
         reward_std: float | None = None,
+        prior_episodes: TensorDictBase | None = None,
+        prior_fraction: float = 0.5,
         seed: int = 0,
         live=None,
     ):
@@ -264,6 +277,12 @@ class FeedbackHook(TrainerHookBase):
             raise ValueError(f"num_candidates={num_candidates} must be >= queries_per_session={queries_per_session}")
         if reward_std is not None and not reward_std > 0:
             raise ValueError(f"reward_std must be None or > 0, got {reward_std}")
+        if not 0.0 < prior_fraction <= 1.0:
+            raise ValueError(f"prior_fraction must be in (0, 1], got {prior_fraction}")
+        if prior_episodes is not None and live is not None:
+            raise ValueError("prior_episodes cannot be shown to a person: their segments hold no MuJoCo states to render")
+        if prior_episodes is not None and prior_episodes.shape[-1] < segment_length:
+            raise ValueError(f"prior episodes of {prior_episodes.shape[-1]} steps are shorter than segment_length={segment_length}")
         if not callable(getattr(labeler, "label", None)):
             raise ValueError(f"the labeler must have a label(rewards_pair) method, got {type(labeler).__name__}")
         self.buffer, self.reward, self.labeler, self.live = buffer, reward, labeler, live
@@ -275,6 +294,8 @@ class FeedbackHook(TrainerHookBase):
         self.adapt_steps, self.adapt_lr = adapt_steps, adapt_lr
         self.epochs, self.batch_size, self.lr = epochs, batch_size, lr
         self.reward_std = reward_std
+        self.prior_episodes = None if prior_episodes is None else prior_episodes.select(*SEGMENT_KEYS)
+        self.prior_pairs = 0 if prior_episodes is None else max(1, round(prior_fraction * num_candidates))
         self.generator = torch.Generator().manual_seed(seed)
         self.next_frame = start_frame
         self.sessions = 0
@@ -341,6 +362,10 @@ class FeedbackHook(TrainerHookBase):
                 raise ValueError(f"feedback.{name} must be > 0, got {getattr(fb, name)}")
         if fb.reward_std is not None and not fb.reward_std > 0:
             raise ValueError(f"feedback.reward_std must be null or > 0, got {fb.reward_std}")
+        if not 0.0 < fb.prior_fraction <= 1.0:
+            raise ValueError(f"feedback.prior_fraction must be in (0, 1], got {fb.prior_fraction}")
+        if fb.prior_set and fb.teacher == "human":
+            raise ValueError("feedback.prior_set needs a simulated teacher: prior segments hold no MuJoCo states to show a person")
 
     @classmethod
     def from_config(cls, cfg, buffer: ReplayBuffer, reward) -> FeedbackHook:
@@ -349,12 +374,17 @@ class FeedbackHook(TrainerHookBase):
 
         fb = cfg.feedback
         labeler, live = (human_labeler(cfg) if fb.teacher == "human" else (make_teacher(fb.teacher), None))
+        prior = None
+        if fb.prior_set:
+            prior = load_task_episodes(fb.prior_set, "valid_prior", cfg.env.task)
+            prior.rename_key_(("next", "reward"), ("next", "env_reward"))  # the set keeps the env's reward as reward
         return cls(
             buffer, reward, labeler, live=live, update=fb.update, every_frames=fb.every_frames,
             start_frame=fb.start_frame, queries_per_session=fb.queries_per_session, budget=fb.budget,
             method=fb.method, segment_length=fb.segment_length, num_candidates=fb.num_candidates,
             recent_frames=fb.recent_frames, adapt_steps=fb.adapt_steps, adapt_lr=fb.adapt_lr, epochs=fb.epochs,
-            batch_size=fb.batch_size, lr=fb.lr, reward_std=fb.reward_std, seed=cfg.seed,
+            batch_size=fb.batch_size, lr=fb.lr, reward_std=fb.reward_std, prior_episodes=prior,
+            prior_fraction=fb.prior_fraction, seed=cfg.seed,
         )
 
     @property
@@ -362,7 +392,10 @@ class FeedbackHook(TrainerHookBase):
         return len(self.labelled)
 
     def candidates(self) -> TensorDictBase | None:
-        """``num_candidates`` random pairs of recent segments, ``[C]`` of ``[2, k, ...]`` entries; ``None`` if too few."""
+        """``num_candidates`` random pairs of recent segments, ``[C]`` of ``[2, k, ...]`` entries; ``None`` if too few.
+
+        ``from_prior`` ``[C]`` marks the last ``prior_pairs`` pairs, whose second segment is a prior episode's.
+        """
         capacity, size = self.buffer.storage.max_size, len(self.buffer)
         recent = min(self.recent_frames, size)
         rows = (self.buffer.write_count - recent + torch.arange(recent)) % capacity
@@ -373,10 +406,22 @@ class FeedbackHook(TrainerHookBase):
         picks = torch.randint(len(runs), (self.num_candidates, 2), generator=self.generator)
         segments = self.buffer.storage.get(rows[runs[picks]].reshape(-1))
         shown = ("episode", "step_count", MUJOCO_STATE_KEY) if self.live is not None else ()
-        segments = segments.select("observation", "action", ("next", "env_reward"), *shown)
+        segments = segments.select(*SEGMENT_KEYS, *shown)
         segments = segments.reshape(self.num_candidates, 2, self.segment_length)
+        from_prior = torch.zeros(self.num_candidates, dtype=torch.bool)
+        if self.prior_pairs:
+            segments[-self.prior_pairs:, 1] = self.prior_segments(self.prior_pairs)
+            from_prior[-self.prior_pairs:] = True
         segments.batch_size = [self.num_candidates]  # pairs, as BradleyTerryLoss reads them
+        segments.set("from_prior", from_prior)
         return segments
+
+    def prior_segments(self, count: int) -> TensorDictBase:
+        """``count`` random ``[k]`` segments of the prior episodes, ``[count, k]``."""
+        episodes, steps = self.prior_episodes.shape
+        episode = torch.randint(episodes, (count, 1), generator=self.generator)
+        start = torch.randint(steps - self.segment_length + 1, (count, 1), generator=self.generator)
+        return self.prior_episodes[episode, start + torch.arange(self.segment_length)]
 
     def ask(self, segments: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """The labeler's ``(labels, keep)`` for ``[P]`` pairs: the one call a human labeler replaces."""
@@ -434,7 +479,7 @@ class FeedbackHook(TrainerHookBase):
             "feedback/queries": self.queries_used,
             "feedback/sessions": self.sessions,
             "feedback/label_accuracy": fit["accuracy"].item(),  # the model's agreement with every label so far
-            "feedback/true_return_accuracy": true_return_accuracy(self.model, candidates[unchosen]),
+            "feedback/true_return_accuracy": true_return_accuracy(self.model, candidates[unchosen & ~candidates["from_prior"]]),
         }
 
     def __call__(self, batch: TensorDictBase) -> dict[str, float] | None:

@@ -48,6 +48,7 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SoftUpdate
 from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
+from pipeline.data.preference_sets import check_preference_data
 from pipeline.devices import resolve_device
 from pipeline.envs import ACTION_DIM, MUJOCO_STATE_KEY, OBS_DIM, make_batched_env
 from pipeline.rl.collection import learner_envs, make_collector, register_weight_pushes
@@ -263,4 +264,6 @@ def preflight(cfg) -> None:
             raise ValueError(f"reward model {path} takes observation {arch.obs_dim} + action {arch.action_dim} = "
                              f"{arch.input_dim} inputs, {cfg.env.task} gives observation {OBS_DIM} + action "
                              f"{ACTION_DIM} = {OBS_DIM + ACTION_DIM}")
+    if cfg.feedback.budget and cfg.feedback.prior_set:
+        check_preference_data(cfg.feedback.prior_set, ("valid_prior",), (cfg.env.task,), cfg.feedback.segment_length)
     check_training_run(cfg, memory_bytes(cfg), **{"buffer.capacity": cfg.buffer.capacity})
