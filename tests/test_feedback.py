@@ -157,6 +157,7 @@ def test_prior_episodes_fill_the_second_segment_of_a_fraction_of_the_candidates(
     assert out["feedback/queries"] == 10  # the oracle prefers every expert segment (env reward 10,000+)
     (shown,) = hook.labeler.shown
     expert = shown[:, 1, 0] >= 10_000
+    assert out["feedback/prior_queries"] == int(expert.sum())
     assert torch.equal(hook.labelled["label"][expert], torch.zeros(int(expert.sum())))
 
 

@@ -479,6 +479,7 @@ class FeedbackHook(TrainerHookBase):
             "feedback/queries": self.queries_used,
             "feedback/sessions": self.sessions,
             "feedback/label_accuracy": fit["accuracy"].item(),  # the model's agreement with every label so far
+            "feedback/prior_queries": int(chosen["from_prior"].sum()),  # this session's queries against a prior segment
             "feedback/true_return_accuracy": true_return_accuracy(self.model, candidates[unchosen & ~candidates["from_prior"]]),
         }
 
