@@ -8,7 +8,9 @@ of newer runs); and, over the whole buffer, the per-step correlation of the lear
 both rewards' standard deviations (a Bradley-Terry model is fit up to its scale). With ``--expert-set`` (a
 preference set holding the run's task), also whether the learned reward prefers the scripted expert's episodes
 to the agent's last complete ones: if it does, SAC failing to succeed is a search problem; if it does not, the
-reward itself pays more for what the agent does than for solving the task. One CSV row per run; the last line of
+reward itself pays more for what the agent does than for solving the task. Beside it, both rewards a step over the
+last 50 steps of the expert's and the agent's episodes: a tanh-bounded learned reward at its ceiling on both, where
+the env's still pays the expert twice as much, is a reward that cannot point the rest of the way. One CSV row per run; the last line of
 stdout is one JSON object per method.
 
     python scripts/feedback_reward_accuracy.py 'runs/sac-feedback/door-close-v3/*' --out runs/sac-feedback/door-close-v3-reward-accuracy.csv \
@@ -32,27 +34,40 @@ from pipeline.rl.feedback import true_return_accuracy
 from pipeline.rl.sac import make_sac_trainer
 
 
-def agent_episodes(stored, episode_steps: int, count: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Learned and env returns ``[count]`` of the newest ``count`` complete episodes of a flat buffer dump."""
-    ids, inverse, lengths = torch.unique(stored["episode"].flatten(), return_inverse=True, return_counts=True)
-    returns = {key: torch.zeros(len(ids), dtype=torch.float64).index_add_(0, inverse, stored["next", key].flatten().double())
-               for key in ("reward", "env_reward")}
-    newest = torch.nonzero(lengths == episode_steps).flatten()[-count:]  # unique() sorts ids, and ids grow with time
-    return returns["reward"][newest], returns["env_reward"][newest]
+def agent_episodes(stored, episode_steps: int, count: int, end_steps: int = 50) -> dict[str, torch.Tensor]:
+    """Learned and env returns ``[count]`` of the newest ``count`` complete episodes of a flat buffer dump, and
+    both rewards' means over each one's last ``end_steps`` steps (where a saturated reward stops telling apart)."""
+    episode = stored["episode"].flatten()
+    ids, lengths = torch.unique(episode, return_counts=True)
+    newest = ids[lengths == episode_steps][-count:]  # unique() sorts ids, and ids grow with time
+    rows = {"learned": [], "env": [], "learned_end": [], "env_end": []}
+    for index in newest:
+        steps = stored["next"][episode == index]  # in time order: the buffer is written batch after batch
+        for name, key in (("learned", "reward"), ("env", "env_reward")):
+            rewards = steps[key].flatten().double()
+            rows[name].append(rewards.sum())
+            rows[f"{name}_end"].append(rewards[-end_steps:].mean())
+    return {name: torch.stack(values) if values else torch.zeros(0, dtype=torch.float64) for name, values in rows.items()}
 
 
-def expert_comparison(reward, stored, task: str, expert_set: Path, episode_steps: int, count: int = 8) -> dict:
-    """How often the learned return of a scripted expert episode beats that of one of the agent's last ``count``."""
+def expert_comparison(reward, stored, task: str, expert_set: Path, episode_steps: int, count: int = 8,
+                      end_steps: int = 50) -> dict:
+    """How often the learned return of a scripted expert episode beats that of one of the agent's last ``count``,
+    and the learned and env rewards of both over their episodes' last ``end_steps`` steps."""
     episodes = load_task_episodes(expert_set, "valid", task)
     expert = episodes[episodes["policy"][:, 0, 0] == POLICY_LABELS.index("expert")]
-    expert_learned = reward.learned_reward(expert["observation"], expert["action"]).squeeze(-1).double().sum(-1)
-    agent_learned, agent_env = agent_episodes(stored, episode_steps, count)
-    if not len(agent_learned):
+    expert_steps = reward.learned_reward(expert["observation"], expert["action"]).squeeze(-1).double()
+    expert_env = expert["next", "reward"].squeeze(-1).double()
+    agent = agent_episodes(stored, episode_steps, count, end_steps)
+    if not len(agent["learned"]):
         raise ValueError(f"the buffer holds no complete {episode_steps}-step episode")
-    return {"expert_preferred": (expert_learned[:, None] > agent_learned[None, :]).double().mean().item(),
-            "expert_learned_return": expert_learned.mean().item(), "agent_learned_return": agent_learned.mean().item(),
-            "expert_env_return": expert["next", "reward"].double().sum((-2, -1)).mean().item(),
-            "agent_env_return": agent_env.mean().item()}
+    expert_learned = expert_steps.sum(-1)
+    return {"expert_preferred": (expert_learned[:, None] > agent["learned"][None, :]).double().mean().item(),
+            "expert_learned_return": expert_learned.mean().item(), "agent_learned_return": agent["learned"].mean().item(),
+            "expert_env_return": expert_env.sum(-1).mean().item(), "agent_env_return": agent["env"].mean().item(),
+            "expert_learned_end": expert_steps[:, -end_steps:].mean().item(),
+            "agent_learned_end": agent["learned_end"].mean().item(),
+            "expert_env_end": expert_env[:, -end_steps:].mean().item(), "agent_env_end": agent["env_end"].mean().item()}
 
 
 def score_run(run_dir: Path, pairs: int, seed: int, expert_set: Path | None = None) -> dict:
@@ -101,7 +116,9 @@ def main() -> None:
               f"{row['learned_reward_std']:.2f} (env {row['env_reward_std']:.2f})"
               + (f", expert preferred {row['expert_preferred']:.2f} (learned return {row['expert_learned_return']:.0f} "
                  f"vs the agent's {row['agent_learned_return']:.0f}; env {row['expert_env_return']:.0f} vs "
-                 f"{row['agent_env_return']:.0f})" if "expert_preferred" in row else ""))
+                 f"{row['agent_env_return']:.0f}); reward a step over the episodes' last 50: learned "
+                 f"{row['expert_learned_end']:.3f} vs {row['agent_learned_end']:.3f}, env {row['expert_env_end']:.2f} vs "
+                 f"{row['agent_env_end']:.2f})" if "expert_preferred" in row else ""))
     print(json.dumps({key: {"mean": round(float(np.mean(v)), 3), "std": round(float(np.std(v)), 3), "runs": len(v)}
                       for key, v in sorted(summary.items())}))
 

@@ -76,10 +76,11 @@ def test_agent_episodes_are_the_newest_complete_ones_with_both_returns():
     episode = torch.tensor([5, 5, 5, 9, 9, 9, 12, 12]).unsqueeze(-1)  # 12 is still running
     stored = TensorDict(episode=episode, next=TensorDict(reward=torch.arange(8.0).unsqueeze(-1),
                                                          env_reward=torch.ones(8, 1), batch_size=[8]), batch_size=[8])
-    learned, env = script.agent_episodes(stored, episode_steps=3, count=1)
-    assert learned.tolist() == [3 + 4 + 5] and env.tolist() == [3]
-    learned, _ = script.agent_episodes(stored, episode_steps=3, count=5)
-    assert learned.tolist() == [0 + 1 + 2, 3 + 4 + 5]
+    newest = script.agent_episodes(stored, episode_steps=3, count=1, end_steps=2)
+    assert newest["learned"].tolist() == [3 + 4 + 5] and newest["env"].tolist() == [3]
+    assert newest["learned_end"].tolist() == [(4 + 5) / 2] and newest["env_end"].tolist() == [1]
+    both = script.agent_episodes(stored, episode_steps=3, count=5, end_steps=2)
+    assert both["learned"].tolist() == [0 + 1 + 2, 3 + 4 + 5] and both["learned_end"].tolist() == [1.5, 4.5]
 
 
 class FirstFeatureReward:
@@ -104,8 +105,12 @@ def test_expert_comparison_ranks_the_sets_expert_episodes_against_the_agents(tmp
     steps = torch.full((20, 1), threshold)
     stored = TensorDict(episode=torch.zeros(20, 1, dtype=torch.long),
                         next=TensorDict(reward=steps, env_reward=torch.zeros(20, 1), batch_size=[20]), batch_size=[20])
-    result = load_script("feedback_reward_accuracy").expert_comparison(FirstFeatureReward(), stored, "reach-v3", root, 20)
+    result = load_script("feedback_reward_accuracy").expert_comparison(FirstFeatureReward(), stored, "reach-v3", root, 20,
+                                                                     end_steps=5)
     assert result["expert_preferred"] == pytest.approx((expert_learned > 20 * threshold).double().mean().item())
     assert result["expert_learned_return"] == pytest.approx(expert_learned.mean().item())
     assert result["agent_learned_return"] == pytest.approx(20 * threshold) and result["agent_env_return"] == 0.0
     assert result["expert_env_return"] == pytest.approx(expert["next", "reward"].double().sum().item() / 2)
+    assert result["agent_learned_end"] == pytest.approx(threshold) and result["agent_env_end"] == 0.0
+    assert result["expert_learned_end"] == pytest.approx(expert["observation"][:, -5:, 0].double().mean().item())
+    assert result["expert_env_end"] == pytest.approx(expert["next", "reward"][:, -5:].double().mean().item())
