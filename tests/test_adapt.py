@@ -167,7 +167,8 @@ def test_a_pretrained_checkpoint_is_adapted(dataset_root, tmp_path):
         ("weight_decay=-0.1", "weight_decay must be >= 0, got -0.1"),
         ("init=missing.safetensors", "missing.safetensors is not a readable safetensors file"),
         ("hidden_dim=16", "{ckpt} holds a checkpoint of RewardArchitecture(obs_dim=39, action_dim=4, hidden_dim=8, "
-                          "num_members=3), this run asks for RewardArchitecture(obs_dim=39, action_dim=4, hidden_dim=16"),
+                          "num_members=3, output='tanh'), this run asks for RewardArchitecture(obs_dim=39, action_dim=4, "
+                          "hidden_dim=16"),
     ],
 )
 def test_bad_command_lines_are_one_line_errors(override, message, dataset_root, tmp_path, monkeypatch, capsys):

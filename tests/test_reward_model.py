@@ -89,9 +89,43 @@ def test_checkpoint_round_trip_and_wrong_architecture(tmp_path):
     assert torch.equal(fresh.load(path)(obs, action), ensemble(obs, action))
 
     other = RewardEnsemble(obs_dim=5, action_dim=2, hidden_dim=8, num_members=3)
-    with pytest.raises(ValueError, match=r"holds RewardArchitecture\(obs_dim=5, action_dim=2, hidden_dim=8, num_members=2\), this model is RewardArchitecture\(.*num_members=3\)") as info:
+    with pytest.raises(ValueError, match=r"holds RewardArchitecture\(obs_dim=5, action_dim=2, hidden_dim=8, num_members=2, output='tanh'\), this model is "
+                       r"RewardArchitecture\(.*num_members=3, output='tanh'\)") as info:
         other.load(path)
     assert "\n" not in str(info.value)
+
+
+def test_linear_output_is_the_tanh_models_preactivation():
+    obs, action = torch.randn(6, 39) * 10, torch.randn(6, 4)
+    linear = RewardEnsemble(hidden_dim=16, num_members=2, seed=4, output="linear")
+    tanh = RewardEnsemble(hidden_dim=16, num_members=2, seed=4)
+    assert torch.allclose(torch.tanh(linear(obs, action)), tanh(obs, action), atol=1e-6)
+    assert (linear(obs, action).abs() > 1).any()  # unbounded: large inputs leave (-1, 1)
+    member = RewardModel(hidden_dim=16, seed=5, output="linear")
+    assert isinstance(member.net[-1], torch.nn.Identity)
+    assert torch.allclose(linear.member(1)(obs, action), member(obs, action), atol=1e-6)
+    with pytest.raises(ValueError, match=r"^output must be one of tanh, linear, got 'relu'$"):
+        RewardEnsemble(output="relu")
+
+
+def test_output_travels_with_the_checkpoint_and_old_checkpoints_load_as_tanh(tmp_path):
+    import dataclasses
+    import json
+
+    from pipeline.io import save_safetensors
+    from pipeline.rewards.model import REWARD_SCHEMA
+
+    linear = RewardEnsemble(hidden_dim=8, num_members=2, output="linear")
+    restored = RewardEnsemble.from_checkpoint(linear.save(tmp_path / "linear.safetensors"))
+    assert restored.architecture.output == "linear"
+    with pytest.raises(ValueError, match=r"output='linear'\), this model is .*output='tanh'\)"):
+        RewardEnsemble(hidden_dim=8, num_members=2).load(tmp_path / "linear.safetensors")
+    tanh = RewardEnsemble(hidden_dim=8, num_members=2, seed=1)
+    fields = dataclasses.asdict(tanh.architecture)
+    del fields["output"]  # what checkpoints written before the field hold
+    old = save_safetensors(tmp_path / "old.safetensors", tanh.state_dict(), {"schema": REWARD_SCHEMA, "architecture": json.dumps(fields)})
+    obs, action = torch.randn(3, 39), torch.randn(3, 4)
+    assert torch.equal(RewardEnsemble.from_checkpoint(old)(obs, action), tanh(obs, action))
 
 
 def test_checkpoint_of_another_kind_is_refused(tmp_path):

@@ -180,6 +180,7 @@ def narrow_reward_model(tmp_path_factory) -> Path:
         (["reward.kind=preference"], "reward.kind must be one of env, subgoal, got 'preference'; rewardpipe train learner=sac"),
         (["+experiment=sac_pebble", "feedback.unsupervised_frames=1000"], "feedback.start_frame=2000 falls in the unsupervised phase"),
         (["+experiment=sac_pebble", "feedback.reward_std=0"], "feedback.reward_std must be null or > 0, got 0.0"),
+        (["+experiment=sac_pebble", "reward.preference.output=relu"], "reward.preference.output must be one of tanh, linear, got 'relu'"),
         (["+experiment=sac_pebble", "feedback.prior_fraction=0"], "feedback.prior_fraction must be in (0, 1], got 0.0"),
         (["+experiment=sac_pebble", "feedback.prior_set=/nonexistent/set"], "no preference set at /nonexistent/set"),
     ],

@@ -279,6 +279,7 @@ class PreferenceModelConfig:
     path: Optional[str] = None
     hidden_dim: int = MISSING
     ensemble_size: int = MISSING
+    output: str = MISSING
     scale: float = MISSING
     loc: float = MISSING
 

@@ -1,7 +1,9 @@
 """The learned reward: the report's MLP, and an ensemble of them evaluated in one call.
 
 One member is ``r(s, a) = tanh(W3 leaky(W2 leaky(W1 [s; a])))`` with 43 -> 256 -> 256 -> 1
-units (the report's network; PEBBLE uses the same widths). PEBBLE keeps an ensemble so that
+units (the report's network; PEBBLE uses the same widths). ``output="linear"`` drops the tanh: a
+bounded reward fit to hard labels saturates, and a saturated reward pays a nearly closed door as
+much as a closed one (README, "Prior-policy data"). PEBBLE keeps an ensemble so that
 the members' disagreement can pick queries; here the members' weights are stacked into
 ``[M, in, out]`` tensors and every layer is one ``torch.baddbmm``. That keeps the ensemble an
 ordinary module with ordinary parameters, which ``higher`` patches for MAML's inner loop
@@ -30,6 +32,7 @@ from pipeline.io import load_safetensors, save_safetensors
 
 __all__ = [
     "REWARD_SCHEMA",
+    "REWARD_OUTPUTS",
     "RewardArchitecture",
     "RewardModel",
     "EnsembleLinear",
@@ -39,22 +42,27 @@ __all__ = [
 ]
 
 REWARD_SCHEMA = "rewardpipe.reward_ensemble.v1"
+#: the last layer's activation: ``tanh`` (the report's, PEBBLE's: rewards in (-1, 1)) or ``linear`` (unbounded)
+REWARD_OUTPUTS = ("tanh", "linear")
 
 
 @dataclass(frozen=True)
 class RewardArchitecture:
-    """What a checkpoint must match: input sizes, hidden width and number of members."""
+    """What a checkpoint must match: input sizes, hidden width, number of members and output activation."""
 
     obs_dim: int = OBS_DIM
     action_dim: int = ACTION_DIM
     hidden_dim: int = 256
     num_members: int = 3
+    output: str = "tanh"  # checkpoints written before this field load as tanh, which they are
 
     def __post_init__(self):
-        for field in dataclasses.fields(self):
-            value = getattr(self, field.name)
+        for name in ("obs_dim", "action_dim", "hidden_dim", "num_members"):
+            value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
-                raise ValueError(f"{field.name} must be an int >= 1, got {value!r}")
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+        if self.output not in REWARD_OUTPUTS:
+            raise ValueError(f"output must be one of {', '.join(REWARD_OUTPUTS)}, got {self.output!r}")
 
     @property
     def input_dim(self) -> int:
@@ -83,25 +91,27 @@ def _init_linear(weight: torch.Tensor, bias: torch.Tensor, generator: torch.Gene
 
 
 class RewardModel(nn.Module):
-    """One reward network, ``[*B, obs_dim] x [*B, action_dim] -> [*B, 1]`` in ``(-1, 1)``.
+    """One reward network, ``[*B, obs_dim] x [*B, action_dim] -> [*B, 1]`` (in ``(-1, 1)`` with the tanh output).
 
     Args:
         obs_dim (int, optional): Defaults to 39.
         action_dim (int, optional): Defaults to 4.
         hidden_dim (int, optional): width of both hidden layers. Defaults to 256.
         seed (int, optional): seeds the initial weights. Defaults to 0.
+        output (str, optional): one of :data:`REWARD_OUTPUTS`. Defaults to ``"tanh"``.
     """
 
-    def __init__(self, obs_dim: int = OBS_DIM, action_dim: int = ACTION_DIM, hidden_dim: int = 256, seed: int = 0):
+    def __init__(self, obs_dim: int = OBS_DIM, action_dim: int = ACTION_DIM, hidden_dim: int = 256, seed: int = 0,
+                 output: str = "tanh"):
         super().__init__()
-        self.architecture = RewardArchitecture(obs_dim, action_dim, hidden_dim, num_members=1)
+        self.architecture = RewardArchitecture(obs_dim, action_dim, hidden_dim, num_members=1, output=output)
         self.net = nn.Sequential(
             nn.Linear(self.architecture.input_dim, hidden_dim),
             nn.LeakyReLU(),
             nn.Linear(hidden_dim, hidden_dim),
             nn.LeakyReLU(),
             nn.Linear(hidden_dim, 1),
-            nn.Tanh(),
+            nn.Tanh() if output == "tanh" else nn.Identity(),
         )
         generator = torch.Generator().manual_seed(seed)
         for layer in self.linears:
@@ -137,6 +147,7 @@ class RewardEnsemble(nn.Module):
         hidden_dim (int, optional): Defaults to 256.
         num_members (int, optional): ``M``. Defaults to 3 (PEBBLE's).
         seed (int, optional): member ``m`` is initialised as ``RewardModel(seed=seed + m)``. Defaults to 0.
+        output (str, optional): one of :data:`REWARD_OUTPUTS`. Defaults to ``"tanh"``.
 
     Examples:
         >>> ensemble = RewardEnsemble(hidden_dim=8, num_members=2)
@@ -155,9 +166,10 @@ class RewardEnsemble(nn.Module):
         hidden_dim: int = 256,
         num_members: int = 3,
         seed: int = 0,
+        output: str = "tanh",
     ):
         super().__init__()
-        self.architecture = RewardArchitecture(obs_dim, action_dim, hidden_dim, num_members)
+        self.architecture = RewardArchitecture(obs_dim, action_dim, hidden_dim, num_members, output)
         widths = (self.architecture.input_dim, hidden_dim, hidden_dim, 1)
         self.net = nn.Sequential(
             EnsembleLinear(num_members, widths[0], widths[1]),
@@ -165,9 +177,10 @@ class RewardEnsemble(nn.Module):
             EnsembleLinear(num_members, widths[1], widths[2]),
             nn.LeakyReLU(),
             EnsembleLinear(num_members, widths[2], widths[3]),
-            nn.Tanh(),
+            nn.Tanh() if output == "tanh" else nn.Identity(),
         )
-        members = [RewardModel(obs_dim, action_dim, hidden_dim, seed=seed + index) for index in range(num_members)]
+        members = [RewardModel(obs_dim, action_dim, hidden_dim, seed=seed + index, output=output)
+                   for index in range(num_members)]
         with torch.no_grad():
             for depth, layer in enumerate(self.linears):
                 layer.weight.copy_(torch.stack([member.linears[depth].weight.T for member in members]))
@@ -188,7 +201,9 @@ class RewardEnsemble(nn.Module):
         first, _, second, _, third, _ = self.net
         hidden = functional.leaky_relu(torch.baddbmm(first.bias, inputs, first.weight))
         hidden = functional.leaky_relu(torch.baddbmm(second.bias, hidden, second.weight))
-        outputs = torch.tanh(torch.baddbmm(third.bias, hidden, third.weight))
+        outputs = torch.baddbmm(third.bias, hidden, third.weight)
+        if self.architecture.output == "tanh":
+            outputs = torch.tanh(outputs)
         return outputs.reshape(self.num_members, *obs.shape[:-1], 1)
 
     def mean(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -204,7 +219,7 @@ class RewardEnsemble(nn.Module):
         if not 0 <= index < self.num_members:
             raise ValueError(f"member index must be in [0, {self.num_members}), got {index}")
         arch = self.architecture
-        model = RewardModel(arch.obs_dim, arch.action_dim, arch.hidden_dim)
+        model = RewardModel(arch.obs_dim, arch.action_dim, arch.hidden_dim, output=arch.output)
         with torch.no_grad():
             for single, batched in zip(model.linears, self.linears):
                 single.weight.copy_(batched.weight[index].T)

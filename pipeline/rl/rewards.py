@@ -74,7 +74,7 @@ def _preference_reward(cfg: Any, *, tasks: tuple[str, ...], seed: int) -> Reward
     if pref.path:
         model = RewardEnsemble.from_checkpoint(pref.path)
     else:
-        model = RewardEnsemble(hidden_dim=pref.hidden_dim, num_members=pref.ensemble_size, seed=seed)
+        model = RewardEnsemble(hidden_dim=pref.hidden_dim, num_members=pref.ensemble_size, seed=seed, output=pref.output)
     return PreferenceReward(model, scale=pref.scale, loc=pref.loc)
 
 
@@ -132,12 +132,16 @@ def _check_subgoal_sections(cfg: Any) -> None:
 
 def _check_preference_section(cfg: Any, feedback_budget: int) -> None:
     """SAC's ``reward.preference``: a saved ensemble, or the sizes of a fresh one that feedback will train."""
+    from pipeline.rewards.model import REWARD_OUTPUTS
+
     pref = cfg.preference
     if cfg.kind != "preference" or pref.path:
         return
     for name in ("hidden_dim", "ensemble_size"):
         if getattr(pref, name) < 1:
             raise ValueError(f"reward.preference.{name} must be >= 1, got {getattr(pref, name)}")
+    if pref.output not in REWARD_OUTPUTS:
+        raise ValueError(f"reward.preference.output must be one of {', '.join(REWARD_OUTPUTS)}, got {pref.output!r}")
     if not feedback_budget:
         raise ValueError("reward.kind=preference needs reward.preference.path (a saved reward ensemble) "
                          "or feedback.budget > 0 to learn one")
