@@ -279,7 +279,7 @@ class PreferenceModelConfig:
     path: Optional[str] = None
     hidden_dim: int = MISSING
     ensemble_size: int = MISSING
-    output: str = MISSING
+    output: str = "tanh"  # a default, not MISSING: run dirs written before the key read back as what they ran
     scale: float = MISSING
     loc: float = MISSING
 
