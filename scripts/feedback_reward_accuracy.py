@@ -70,6 +70,19 @@ def expert_comparison(reward, stored, task: str, expert_set: Path, episode_steps
             "expert_env_end": expert_env[:, -end_steps:].mean().item(), "agent_env_end": agent["env_end"].mean().item()}
 
 
+def finished(run_dir: Path) -> bool:
+    """Whether ``run_dir`` holds a config.yaml and a checkpoint at its ``collector.total_frames``.
+
+    Scoring rebuilds the run's Trainer, and a rebuilt Trainer resumes: it drops the log rows after the
+    checkpoint it loads. That is nothing on a finished run and the loss of a running one's newest rows.
+    """
+    if not (run_dir / "config.yaml").is_file():
+        return False
+    total = int(read_config_yaml(run_dir / "config.yaml")["collector"]["total_frames"])
+    frames = [int(path.name.removeprefix("checkpoint-")) for path in (run_dir / "checkpoints").glob("checkpoint-*")]
+    return bool(frames) and max(frames) >= total
+
+
 def score_run(run_dir: Path, pairs: int, seed: int, expert_set: Path | None = None) -> dict:
     """The run's method, budget, seed, frames and its final reward model's accuracy on ``pairs`` random pairs."""
     cfg = to_config("train", read_config_yaml(run_dir / "config.yaml"))
@@ -100,10 +113,14 @@ def main() -> None:
     args = parser.parse_args()
     if args.pairs < 1:
         parser.error(f"--pairs must be >= 1, got {args.pairs}")
-    runs = sorted(Path(path) for path in glob.glob(args.runs_glob)
-                  if (Path(path) / "config.yaml").is_file() and any((Path(path) / "checkpoints").glob("checkpoint-*")))
+    runs = []
+    for path in sorted(Path(path) for path in glob.glob(args.runs_glob)):
+        if not finished(path):  # rebuilding a running run's Trainer would cut its logs back to its last checkpoint
+            print(f"left out (no config.yaml or not finished): {path}")
+            continue
+        runs.append(path)
     if not runs:
-        parser.error(f"no run dir with a config.yaml and a checkpoint matches {args.runs_glob!r}")
+        parser.error(f"no finished run dir (a config.yaml and a checkpoint at collector.total_frames) matches {args.runs_glob!r}")
     torch.set_num_threads(1)
     rows = [score_run(run, args.pairs, args.seed, args.expert_set) for run in runs]
     write_csv_atomic(args.out, rows)

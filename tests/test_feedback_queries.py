@@ -114,3 +114,14 @@ def test_expert_comparison_ranks_the_sets_expert_episodes_against_the_agents(tmp
     assert result["agent_learned_end"] == pytest.approx(threshold) and result["agent_env_end"] == 0.0
     assert result["expert_learned_end"] == pytest.approx(expert["observation"][:, -5:, 0].double().mean().item())
     assert result["expert_env_end"] == pytest.approx(expert["next", "reward"][:, -5:].double().mean().item())
+
+
+def test_only_finished_runs_are_scored(tmp_path):
+    finished = load_script("feedback_reward_accuracy").finished
+    run = tmp_path / "run"
+    assert not finished(run)
+    (run / "checkpoints" / "checkpoint-000000000100").mkdir(parents=True)
+    (run / "config.yaml").write_text("collector:\n  total_frames: 200\n")
+    assert not finished(run)  # still running: rebuilding its Trainer would drop its rows after frame 100
+    (run / "checkpoints" / "checkpoint-000000000200").mkdir()
+    assert finished(run)
