@@ -164,7 +164,7 @@ def test_resume_with_other_settings_or_architecture_is_refused(dataset_root, tmp
     other = tmp_path / "other"
     other.mkdir()
     shutil.copytree(tmp_path / "run" / "checkpoints", other / "checkpoints")
-    with pytest.raises(ValueError, match=r"holds a checkpoint of RewardArchitecture\(.*hidden_dim=8, num_members=2\), "
+    with pytest.raises(ValueError, match=r"holds a checkpoint of RewardArchitecture\(.*hidden_dim=8, num_members=2, output=.tanh.\), "
                                          r"this run builds RewardArchitecture\(.*hidden_dim=16"):
         pretrain_reward_model(_config(dataset_root, other, hidden_dim=16))
     assert sorted(path.name for path in other.iterdir()) == ["checkpoints"]  # no work started
