@@ -54,8 +54,8 @@ reward:
     path: null            # a reward_ensemble.safetensors (rewardpipe pretrain / train-reward / adapt); null: a fresh ensemble
     hidden_dim: 256       # width of a fresh ensemble (a loaded one keeps its own)
     ensemble_size: 3      # members of a fresh ensemble (PEBBLE: 3)
-    output: tanh          # a fresh ensemble's last activation: tanh (PEBBLE's, rewards in (-1, 1)) | linear (unbounded:
-                          # a tanh fit to hard labels saturates; README, "Prior-policy data")
+    output: tanh          # a fresh ensemble's last activation: tanh (PEBBLE's, rewards in (-1, 1)) | linear (unbounded;
+                          # tried against saturation on door-close, no better: README, "Prior-policy data")
     scale: 1.0            # reward = scale * mean_m r_m(s, a) + loc (fixed, so buffer and env agree)
     loc: 0.0              # added after scaling
 

@@ -1,9 +1,9 @@
 """The learned reward: the report's MLP, and an ensemble of them evaluated in one call.
 
 One member is ``r(s, a) = tanh(W3 leaky(W2 leaky(W1 [s; a])))`` with 43 -> 256 -> 256 -> 1
-units (the report's network; PEBBLE uses the same widths). ``output="linear"`` drops the tanh: a
-bounded reward fit to hard labels saturates, and a saturated reward pays a nearly closed door as
-much as a closed one (README, "Prior-policy data"). PEBBLE keeps an ensemble so that
+units (the report's network; PEBBLE uses the same widths). ``output="linear"`` drops the tanh, to test
+whether a bounded reward fit to hard labels saturates where the task is nearly solved (README,
+"Prior-policy data": on door-close it did not help). PEBBLE keeps an ensemble so that
 the members' disagreement can pick queries; here the members' weights are stacked into
 ``[M, in, out]`` tensors and every layer is one ``torch.baddbmm``. That keeps the ensemble an
 ordinary module with ordinary parameters, which ``higher`` patches for MAML's inner loop
