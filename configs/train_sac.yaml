@@ -85,6 +85,8 @@ feedback:                 # online preference feedback (pipeline/rl/feedback.py)
                           # expert episodes; candidate pairs then also set recent segments against expert ones
                           # (null: the agent's segments only, PEBBLE's and HS22's loop)
   prior_fraction: 0.5     # with prior_set: the fraction of candidate pairs whose second segment is an expert's
+  num_prior_pairs: 0      # with prior_set: pairs of two expert segments at random times, labelled once by the teacher
+                          # outside the budget (the report's prior data carries its own labels) and fit in every update
   human:                  # teacher=human: a person labels each session in the browser while training waits (pipeline/labelling)
     host: 127.0.0.1       # address of the labelling page (127.0.0.1: this machine only)
     port: 8765            # its port (0: any free port, printed at the start)

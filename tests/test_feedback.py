@@ -161,6 +161,33 @@ def test_prior_episodes_fill_the_second_segment_of_a_fraction_of_the_candidates(
     assert torch.equal(hook.labelled["label"][expert], torch.zeros(int(expert.sum())))
 
 
+def test_prior_pairs_are_labelled_once_outside_the_budget_and_fit_in_every_update():
+    labeler = Recorder()
+    trainer, buffer, hook, index = make_setup(labeler=labeler, prior_episodes=prior_episodes(), num_prior_pairs=40)
+    (prior_shown,) = labeler.shown  # labelled when the hook is built, before any session
+    assert prior_shown.shape == (40, 2, 5) and (prior_shown >= 10_000).all()  # both segments an expert's
+    returns = prior_shown.sum(-1)
+    expected = (returns[:, 0] > returns[:, 1]).float() + 0.5 * (returns[:, 0] == returns[:, 1]).float()
+    assert torch.equal(hook.prior_labelled["label"], expected)  # later expert steps earn more: the way ordered
+    assert hook.queries_used == 0
+    collect(trainer, buffer, index, 0)
+    fitted = []
+    hook.update_reward = lambda: fitted.append(len(hook.prior_labelled) + len(hook.labelled))
+    out = hook(collect(trainer, buffer, index, 1))
+    assert out["feedback/queries"] == 10 and fitted == [50]  # 10 queries spent, fit on 40 + 10 pairs
+    again = make_setup(labeler=Recorder(), prior_episodes=prior_episodes(), num_prior_pairs=40)[2]
+    assert torch.equal(again.prior_labelled["observation"], hook.prior_labelled["observation"])  # the same on resume
+
+
+def test_an_update_on_prior_pairs_learns_the_experts_order():
+    expert = prior_episodes(count=3, steps=40)
+    expert["observation"][..., 1] = torch.arange(40.0) / 40  # the expert's progress, visible in the observation
+    trainer, buffer, hook, index = make_setup(prior_episodes=expert, num_prior_pairs=64, epochs=100, lr=1e-2)
+    hook.update_reward()  # no query yet: the prior pairs alone
+    reward = hook.model.mean(expert["observation"][0], expert["action"][0]).squeeze(-1)
+    assert reward[30:].mean() > reward[:10].mean()  # later steps of the way are rewarded more
+
+
 def test_without_prior_episodes_no_candidate_is_marked_prior():
     trainer, buffer, hook, index = make_setup()
     collect(trainer, buffer, index, 0)
@@ -246,6 +273,7 @@ def test_state_entropy_bonus_is_the_scaled_kth_neighbour_distance_until_its_last
         (dict(update="finetune"), "update must be one of adapt, train, got 'finetune'"),
         (dict(prior_episodes=prior_episodes(), prior_fraction=1.5), "prior_fraction must be in (0, 1], got 1.5"),
         (dict(prior_episodes=prior_episodes(steps=4)), "prior episodes of 4 steps are shorter than segment_length=5"),
+        (dict(num_prior_pairs=3), "num_prior_pairs=3 needs prior_episodes and must be >= 0"),
     ],
 )
 def test_bad_feedback_settings_are_one_line_errors(overrides, message):

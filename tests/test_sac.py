@@ -182,6 +182,8 @@ def narrow_reward_model(tmp_path_factory) -> Path:
         (["+experiment=sac_pebble", "feedback.reward_std=0"], "feedback.reward_std must be null or > 0, got 0.0"),
         (["+experiment=sac_pebble", "reward.preference.output=relu"], "reward.preference.output must be one of tanh, linear, got 'relu'"),
         (["+experiment=sac_pebble", "feedback.prior_fraction=0"], "feedback.prior_fraction must be in (0, 1], got 0.0"),
+        (["+experiment=sac_pebble", "feedback.num_prior_pairs=50"],
+         "feedback.num_prior_pairs=50 must be >= 0 and needs feedback.prior_set (the expert episodes its pairs are drawn from)"),
         (["+experiment=sac_pebble", "feedback.prior_set=/nonexistent/set"], "no preference set at /nonexistent/set"),
     ],
 )

@@ -324,6 +324,7 @@ class FeedbackConfig:
     reward_std: Optional[float] = None  # defaults: settings of runs from before these keys match on resume
     prior_set: Optional[str] = None
     prior_fraction: float = 0.5
+    num_prior_pairs: int = 0
     human: HumanFeedbackConfig = field(default_factory=HumanFeedbackConfig)
 
 

@@ -8,7 +8,9 @@ runs one feedback session:
    found by sorting the rows by ``episode`` and ``step_count``, which :class:`EpisodeIndex`
    stores with every transition); with ``prior_episodes`` (the report's prior-policy data:
    clean expert episodes of the task), a ``prior_fraction`` of the pairs set a recent segment
-   against a segment of a prior episode, so the labels also say what solving the task looks like;
+   against a segment of a prior episode, so the labels also say what solving the task looks like
+   (and ``num_prior_pairs`` pairs of two prior segments at random times, labelled once at the start
+   outside the query budget as the report's prior data carries its own labels, order the way there);
 2. the ``queries_per_session`` most informative of them by ``method`` (uniform,
    disagreement or entropy: :func:`~pipeline.preferences.query_selection.select_queries`);
 3. labels from the labeler on the env's true rewards of both segments (a simulated
@@ -46,7 +48,7 @@ from pipeline.meta.algorithms import adapt
 from pipeline.preferences.query_selection import QUERY_METHODS, select_queries
 from pipeline.rewards.bradley_terry import BradleyTerryLoss, evaluate_reward_model, fit_epoch
 
-__all__ = ["EpisodeIndex", "FeedbackHook", "human_labeler", "StateEntropyReward", "UPDATE_RULES", "segment_starts_in", "relabel_buffer", "true_return_accuracy"]
+__all__ = ["EpisodeIndex", "FeedbackHook", "human_labeler", "labelled_pairs", "StateEntropyReward", "UPDATE_RULES", "segment_starts_in", "relabel_buffer", "true_return_accuracy"]
 
 #: What a segment carries to the labeler and the reward update.
 SEGMENT_KEYS = ("observation", "action", ("next", "env_reward"))
@@ -83,6 +85,12 @@ class EpisodeIndex(TrainerHookBase):
     def register(self, trainer: Trainer, name: str = "episode_index") -> None:
         self._trainer = trainer
         trainer.register_op("batch_process", self)
+
+
+def labelled_pairs(pairs: TensorDictBase, labels: torch.Tensor, keep: torch.Tensor) -> TensorDict:
+    """``[P]`` pairs with their labels, as :class:`~pipeline.rewards.bradley_terry.BradleyTerryLoss` reads them."""
+    return TensorDict(observation=pairs["observation"], action=pairs["action"], label=labels.float(),
+                      weight=keep.float(), batch_size=[len(pairs)])
 
 
 def segment_starts_in(episode: torch.Tensor, step: torch.Tensor, segment_length: int) -> torch.Tensor:
@@ -234,6 +242,9 @@ class FeedbackHook(TrainerHookBase):
             ``valid_prior`` split; ``None``: every segment is the agent's. Defaults to ``None``.
         prior_fraction (float): with ``prior_episodes``, the fraction of candidate pairs whose second
             segment is a prior episode's. Defaults to 0.5.
+        num_prior_pairs (int): with ``prior_episodes``, pairs of two prior segments (random episodes and
+            times) labelled by the labeler when the hook is built, outside the budget, and fit in every
+            update beside the queries: the expert's own progress, earlier against later. Defaults to 0.
         seed (int): seeds candidates, uniform selection, noisy teachers and minibatches.
         live (LiveSegments, optional): for a labeler that shows the segments (``label(..., queries=)``,
             :class:`~pipeline.labelling.HumanLabeler`); the buffer must then hold ``mujoco_state``.
@@ -262,6 +273,7 @@ class FeedbackHook(TrainerHookBase):
         reward_std: float | None = None,
         prior_episodes: TensorDictBase | None = None,
         prior_fraction: float = 0.5,
+        num_prior_pairs: int = 0,
         seed: int = 0,
         live=None,
     ):
@@ -279,6 +291,8 @@ class FeedbackHook(TrainerHookBase):
             raise ValueError(f"reward_std must be None or > 0, got {reward_std}")
         if not 0.0 < prior_fraction <= 1.0:
             raise ValueError(f"prior_fraction must be in (0, 1], got {prior_fraction}")
+        if num_prior_pairs < 0 or (num_prior_pairs and prior_episodes is None):
+            raise ValueError(f"num_prior_pairs={num_prior_pairs} needs prior_episodes and must be >= 0")
         if prior_episodes is not None and live is not None:
             raise ValueError("prior_episodes cannot be shown to a person: their segments hold no MuJoCo states to render")
         if prior_episodes is not None and prior_episodes.shape[-1] < segment_length:
@@ -307,6 +321,10 @@ class FeedbackHook(TrainerHookBase):
             weight=torch.zeros(0),
             batch_size=[0],
         )
+        self.prior_labelled = self.labelled[:0]
+        if num_prior_pairs:  # drawn before anything else: a resumed run draws the same pairs
+            pairs = self.prior_segments(2 * num_prior_pairs).reshape(num_prior_pairs, 2, segment_length)
+            self.prior_labelled = labelled_pairs(pairs, *self.ask(pairs))
         self._trainer: Trainer | None = None
 
     @staticmethod
@@ -364,6 +382,9 @@ class FeedbackHook(TrainerHookBase):
             raise ValueError(f"feedback.reward_std must be null or > 0, got {fb.reward_std}")
         if not 0.0 < fb.prior_fraction <= 1.0:
             raise ValueError(f"feedback.prior_fraction must be in (0, 1], got {fb.prior_fraction}")
+        if fb.num_prior_pairs < 0 or (fb.num_prior_pairs and not fb.prior_set):
+            raise ValueError(f"feedback.num_prior_pairs={fb.num_prior_pairs} must be >= 0 and needs feedback.prior_set "
+                             f"(the expert episodes its pairs are drawn from)")
         if fb.prior_set and fb.teacher == "human":
             raise ValueError("feedback.prior_set needs a simulated teacher: prior segments hold no MuJoCo states to show a person")
 
@@ -384,7 +405,7 @@ class FeedbackHook(TrainerHookBase):
             method=fb.method, segment_length=fb.segment_length, num_candidates=fb.num_candidates,
             recent_frames=fb.recent_frames, adapt_steps=fb.adapt_steps, adapt_lr=fb.adapt_lr, epochs=fb.epochs,
             batch_size=fb.batch_size, lr=fb.lr, reward_std=fb.reward_std, prior_episodes=prior,
-            prior_fraction=fb.prior_fraction, seed=cfg.seed,
+            prior_fraction=fb.prior_fraction, num_prior_pairs=fb.num_prior_pairs, seed=cfg.seed,
         )
 
     @property
@@ -432,14 +453,15 @@ class FeedbackHook(TrainerHookBase):
 
     def update_reward(self) -> None:
         """Fit the live model to every label so far (``adapt``: from the meta-init; ``train``: Adam epochs)."""
+        labelled = torch.cat([self.prior_labelled, self.labelled])
         if self.update == "adapt":
-            adapted = adapt(self.init_model, self.labelled, self.adapt_steps, self.adapt_lr)
+            adapted = adapt(self.init_model, labelled, self.adapt_steps, self.adapt_lr)
             self.model.load_state_dict(adapted.state_dict())
             return
         loss_fn = BradleyTerryLoss(self.model)
         optimizer = torch.optim.Adam(self.model.parameters(), lr=self.lr)
         for _ in range(self.epochs):
-            fit_epoch(loss_fn, optimizer, self.labelled, self.batch_size, self.generator)
+            fit_epoch(loss_fn, optimizer, labelled, self.batch_size, self.generator)
 
     def standardise_reward(self, chunk_size: int = 65536) -> None:
         """Set the reward's ``scale`` and ``loc`` so that its values over the buffer have mean 0 and std ``reward_std``."""
@@ -461,12 +483,7 @@ class FeedbackHook(TrainerHookBase):
         wanted = min(self.queries_per_session, self.budget - self.queries_used)
         picked = select_queries(self.model, candidates, wanted, self.method, self.generator)
         chosen = candidates[picked]
-        labels, keep = self.ask(chosen)
-        new = TensorDict(
-            observation=chosen["observation"], action=chosen["action"], label=labels.float(), weight=keep.float(),
-            batch_size=[wanted],
-        )
-        self.labelled = torch.cat([self.labelled, new])
+        self.labelled = torch.cat([self.labelled, labelled_pairs(chosen, *self.ask(chosen))])
         self.update_reward()
         if self.reward_std is not None:
             self.standardise_reward()
