@@ -12,7 +12,8 @@ from pipeline.cli import check_command_line
 from pipeline.meta.algorithms import adapt
 from pipeline.preferences import make_teacher
 from pipeline.rewards import RewardEnsemble
-from pipeline.rl.feedback import EpisodeIndex, FeedbackHook, StateEntropyReward, segment_starts_in, true_return_accuracy
+from pipeline.rl.feedback import EpisodeIndex, FeedbackHook, segment_starts_in, true_return_accuracy
+from pipeline.rl.state_entropy import StateEntropyReward
 from pipeline.rl.sac import SafeReplayBuffer, make_sac_trainer, train_sac
 from transforms import PreferenceReward
 

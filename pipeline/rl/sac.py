@@ -52,7 +52,8 @@ from pipeline.data.preference_sets import check_preference_data
 from pipeline.devices import resolve_device
 from pipeline.envs import ACTION_DIM, MUJOCO_STATE_KEY, OBS_DIM, make_batched_env
 from pipeline.rl.collection import learner_envs, make_collector, register_weight_pushes
-from pipeline.rl.feedback import EpisodeIndex, FeedbackHook, StateEntropyReward
+from pipeline.rl.feedback import EpisodeIndex, FeedbackHook
+from pipeline.rl.state_entropy import StateEntropyReward
 from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, ReplayBufferHook, make_logger
 from pipeline.rl.models import ACTIVATIONS
 from pipeline.rl.ppo import EVAL_SEED_OFFSET, envs_and_batch_bytes
