@@ -34,7 +34,10 @@ __all__ = [
 
 CHECKPOINTS, RUN_CONFIG = "checkpoints", "config.yaml"
 RESUMABLE_KEYS = {"progress", "collector.total_frames", "collector.ray_address", "device"}  # may change when a run resumes
-ADDED_KEYS = {"collector.backend": "local", "collector.num_collectors": 1}  # newer than some run dirs: what their runs had
+ADDED_KEYS = {  # newer than some run dirs: what their runs had
+    "collector.backend": "local", "collector.num_collectors": 1,
+    "feedback.prior_fraction": 0.5, "feedback.num_prior_pairs": 0, "reward.preference.output": "tanh",
+}
 
 
 def seed_process(seed: int, num_threads: int) -> None:

@@ -39,3 +39,16 @@ def test_safetensors_round_trip_and_one_line_errors(tmp_path):
     with pytest.raises(ValueError, match=r"model.safetensors is not a readable safetensors file: ") as error:
         io.load_safetensors(path, "demo/1")
     assert "\n" not in str(error.value)
+
+
+def test_a_run_dir_from_before_a_key_resumes_with_what_its_runs_had(tmp_path):
+    from pipeline.runs import check_run_config
+
+    (tmp_path / "config.yaml").write_text("seed: 1\nfeedback: {budget: 25}\nreward: {preference: {path: null}}\n")
+    current = {"seed": 1, "feedback": {"budget": 25, "num_prior_pairs": 0, "prior_fraction": 0.5},
+               "reward": {"preference": {"path": None, "output": "tanh"}}}
+    check_run_config(tmp_path, current, resumable=())  # keys added since: their old behaviour, so it resumes
+    current["feedback"]["num_prior_pairs"] = 200
+    with pytest.raises(ValueError) as error:
+        check_run_config(tmp_path, current, resumable=())
+    assert "(feedback.num_prior_pairs: 0 on disk, 200 asked)" in str(error.value)
