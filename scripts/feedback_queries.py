@@ -24,8 +24,12 @@ METRICS = {"train success": "train/episode_success", "eval success": "eval/succe
 SUCCESS = ("train success", "eval success")  # what the target is about; the env return tells runs apart when none succeeds
 
 
-def summarise(runs, last: float, baseline: str) -> list[dict]:
-    """One row per (method, budget): seeds, mean and std of each metric's window mean, Welch's p against ``baseline``."""
+def summarise(runs, last: float, baseline: str, at_frames: int | None = None) -> list[dict]:
+    """One row per (method, budget): seeds, mean and std of each metric's window mean, Welch's p against ``baseline``.
+
+    The window is the last ``last`` of each run's frames, or of its first ``at_frames`` (a run extended past them is
+    read as it stood there: the same budget for runs of different lengths).
+    """
     groups: dict[tuple[str, int], list] = {}
     for run in runs:
         groups.setdefault((run.variant[0], int(run.variant[1])), []).append(run)
@@ -35,7 +39,7 @@ def summarise(runs, last: float, baseline: str) -> list[dict]:
             means = []
             for run in members:
                 frames, curve = run.curves[metric]
-                end = frames.max()
+                end = frames.max() if at_frames is None else min(frames.max(), at_frames)
                 mean = window_mean(frames, curve, (end * (1 - last), end))
                 if mean is not None:
                     means.append(mean)
@@ -103,6 +107,9 @@ def main() -> None:
     parser.add_argument("--target", type=float, default=0.8)
     parser.add_argument("--title", default=None)
     parser.add_argument("--min-frames", type=int, default=0, help="leave out runs that have not logged this many frames yet")
+    parser.add_argument("--at-frames", type=int, default=None,
+                        help="score every run over the last --last of its first this many frames (runs extended past them "
+                             "as they stood there); default: each run's own end")
     args = parser.parse_args()
     if not 0 < args.last <= 1:
         parser.error(f"--last must be in (0, 1], got {args.last}")
@@ -114,7 +121,9 @@ def main() -> None:
     runs = [run for run in runs if run not in unfinished]
     if not runs:
         parser.error(f"no run under {args.runs_glob!r} has logged {args.min_frames} frames")
-    rows = summarise(runs, args.last, args.baseline)
+    if args.at_frames is not None and args.at_frames < 1:
+        parser.error(f"--at-frames must be >= 1, got {args.at_frames}")
+    rows = summarise(runs, args.last, args.baseline, args.at_frames)
     reached = queries_to_target(rows, args.target)
     args.out.mkdir(parents=True, exist_ok=True)
     write_csv_atomic(args.out / "table.csv", rows)

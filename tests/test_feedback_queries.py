@@ -41,6 +41,17 @@ def test_rows_average_the_last_window_per_method_and_budget(script):
     assert rows["sac-few-shot", 25]["train success p vs sac-pebble"] is None  # no PEBBLE runs at 25
 
 
+def test_a_run_extended_past_at_frames_is_scored_as_it_stood_there(script):
+    extended = _run("sac-pebble", 10, 1, 1.0)  # success 1.0 over 90-100
+    frames, success = extended.curves["train/episode_success"]
+    longer = np.arange(110, 201, 10, dtype=float)
+    extended.curves["train/episode_success"] = (np.concatenate([frames, longer]), np.concatenate([success, 0.0 * longer]))
+    (row,) = script.summarise([extended], last=0.1, baseline="sac-pebble", at_frames=100)
+    assert row["train success mean"] == pytest.approx(1.0)  # frames 90-100, not the extension's 180-200
+    (row,) = script.summarise([extended], last=0.1, baseline="sac-pebble")
+    assert row["train success mean"] == pytest.approx(0.0)
+
+
 def test_queries_to_target_is_the_smallest_budget_whose_mean_reaches_it(script):
     rows = [{"method": "a", "queries": q, "train success mean": m, "eval success mean": e}
             for q, m, e in ((10, 0.5, 0.1), (25, 0.85, 0.2), (100, 0.9, 0.3))]
