@@ -53,7 +53,8 @@ def agent_episodes(stored, episode_steps: int, count: int, end_steps: int = 50) 
 def expert_comparison(reward, stored, task: str, expert_set: Path, episode_steps: int, count: int = 8,
                       end_steps: int = 50) -> dict:
     """How often the learned return of a scripted expert episode beats that of one of the agent's last ``count``,
-    and the learned and env rewards of both over their episodes' last ``end_steps`` steps."""
+    the learned and env rewards of both over their episodes' last ``end_steps`` steps, and the expert's over its
+    first ``end_steps`` (the way: a reward that pays the expert's start as much as its end cannot lead there)."""
     episodes = load_task_episodes(expert_set, "valid", task)
     expert = episodes[episodes["policy"][:, 0, 0] == POLICY_LABELS.index("expert")]
     expert_steps = reward.learned_reward(expert["observation"], expert["action"]).squeeze(-1).double()
@@ -65,6 +66,7 @@ def expert_comparison(reward, stored, task: str, expert_set: Path, episode_steps
     return {"expert_preferred": (expert_learned[:, None] > agent["learned"][None, :]).double().mean().item(),
             "expert_learned_return": expert_learned.mean().item(), "agent_learned_return": agent["learned"].mean().item(),
             "expert_env_return": expert_env.sum(-1).mean().item(), "agent_env_return": agent["env"].mean().item(),
+            "expert_learned_start": expert_steps[:, :end_steps].mean().item(),
             "expert_learned_end": expert_steps[:, -end_steps:].mean().item(),
             "agent_learned_end": agent["learned_end"].mean().item(),
             "expert_env_end": expert_env[:, -end_steps:].mean().item(), "agent_env_end": agent["env_end"].mean().item()}
@@ -135,7 +137,8 @@ def main() -> None:
                  f"vs the agent's {row['agent_learned_return']:.0f}; env {row['expert_env_return']:.0f} vs "
                  f"{row['agent_env_return']:.0f}); reward a step over the episodes' last 50: learned "
                  f"{row['expert_learned_end']:.3f} vs {row['agent_learned_end']:.3f}, env {row['expert_env_end']:.2f} vs "
-                 f"{row['agent_env_end']:.2f})" if "expert_preferred" in row else ""))
+                 f"{row['agent_env_end']:.2f}; the expert's first 50: learned {row['expert_learned_start']:.3f})"
+                 if "expert_preferred" in row else ""))
     print(json.dumps({key: {"mean": round(float(np.mean(v)), 3), "std": round(float(np.std(v)), 3), "runs": len(v)}
                       for key, v in sorted(summary.items())}))
 

@@ -124,6 +124,7 @@ def test_expert_comparison_ranks_the_sets_expert_episodes_against_the_agents(tmp
     assert result["expert_env_return"] == pytest.approx(expert["next", "reward"].double().sum().item() / 2)
     assert result["agent_learned_end"] == pytest.approx(threshold) and result["agent_env_end"] == 0.0
     assert result["expert_learned_end"] == pytest.approx(expert["observation"][:, -5:, 0].double().mean().item())
+    assert result["expert_learned_start"] == pytest.approx(expert["observation"][:, :5, 0].double().mean().item())
     assert result["expert_env_end"] == pytest.approx(expert["next", "reward"][:, -5:].double().mean().item())
 
 
