@@ -113,6 +113,8 @@ def main() -> None:
     args = parser.parse_args()
     if not 0 < args.last <= 1:
         parser.error(f"--last must be in (0, 1], got {args.last}")
+    if args.at_frames is not None and args.at_frames < 1:
+        parser.error(f"--at-frames must be >= 1, got {args.at_frames}")
 
     runs = load_runs(runs_glob=args.runs_glob, group_by=["name", "feedback.budget"], metrics=list(METRICS.values()))
     unfinished = [run for run in runs if run.curves["train/episode_success"][0].max() < args.min_frames]
@@ -121,8 +123,6 @@ def main() -> None:
     runs = [run for run in runs if run not in unfinished]
     if not runs:
         parser.error(f"no run under {args.runs_glob!r} has logged {args.min_frames} frames")
-    if args.at_frames is not None and args.at_frames < 1:
-        parser.error(f"--at-frames must be >= 1, got {args.at_frames}")
     rows = summarise(runs, args.last, args.baseline, args.at_frames)
     reached = queries_to_target(rows, args.target)
     args.out.mkdir(parents=True, exist_ok=True)
