@@ -4,7 +4,8 @@
 
 One fixed meta-batch of ``--tasks`` tasks x (``--pairs`` support + ``--pairs`` query) pairs of
 ``--segment-length``-step segments (random data: the time does not depend on it) and the
-reward ensemble of ``configs/pretrain.yaml`` (3 members, 256 hidden units). For each algorithm:
+reward ensemble of ``configs/pretrain.yaml`` (3 members, 256 hidden units). For each algorithm (``meta_sgd``:
+MAML with ``learn_inner_lr``, one learned inner step size per parameter entry, HS22's Meta-SGD):
 
 * ``trainer``: ``rewardpipe pretrain``'s path, :func:`~pipeline.meta.pretrain.make_pretrain_trainer`
   (Trainer, ``DefaultOptimizationStepper``, :class:`~pipeline.meta.MetaLearner`, hooks,
@@ -40,7 +41,7 @@ from pipeline.meta import MetaLearner, meta_batch
 from pipeline.meta.pretrain import make_pretrain_trainer
 from pipeline.rewards import RewardEnsemble
 
-ALGORITHMS = ("maml", "fomaml", "reptile", "iterated_maml")
+ALGORITHMS = ("maml", "fomaml", "reptile", "iterated_maml", "meta_sgd")  # meta_sgd: maml with learned inner step sizes
 
 
 def _pairs(num_pairs: int, k: int, generator: torch.Generator) -> TensorDict:
@@ -56,7 +57,7 @@ def _bt_loss(model, params: dict, pairs: TensorDict) -> torch.Tensor:
     return F.binary_cross_entropy_with_logits(logits, pairs["label"].expand_as(logits), reduction="none").mean(-1).sum()
 
 
-def _plain_step(model, optimizer, algorithm: str, tasks, inner_lr: float, inner_steps: int) -> None:
+def _plain_step(model, optimizer, algorithm: str, tasks, inner_lrs: list, inner_steps: int) -> None:
     names, params = zip(*model.named_parameters())
     optimizer.zero_grad()
     mean_adapted = [torch.zeros_like(p) for p in params]
@@ -67,7 +68,7 @@ def _plain_step(model, optimizer, algorithm: str, tasks, inner_lr: float, inner_
         for _ in range(inner_steps):
             grads = torch.autograd.grad(_bt_loss(model, dict(zip(names, fast)), support), fast,
                                         create_graph=algorithm in ("maml", "iterated_maml"))
-            fast = [p - inner_lr * g for p, g in zip(fast, grads)]
+            fast = [p - lr * g for p, g, lr in zip(fast, grads, inner_lrs)]
         if algorithm == "reptile":
             with torch.no_grad():
                 _bt_loss(model, dict(zip(names, fast)), query)  # the post-adaptation metrics
@@ -98,19 +99,22 @@ def _measure(args, algorithm: str, variant: str, queue) -> None:
              for _ in range(args.tasks)]
     inner_steps = {"iterated_maml": args.iterated_steps, "reptile": args.reptile_steps}.get(algorithm, 1)
     outer_lr = 0.5 if algorithm == "reptile" else 1e-3
+    learned = algorithm == "meta_sgd"
+    algorithm = "maml" if learned else algorithm
     learner = MetaLearner(RewardEnsemble(hidden_dim=args.hidden_dim, num_members=args.members, seed=0), algorithm,
-                          inner_lr=0.01, inner_steps=inner_steps, outer_lr=outer_lr)
+                          inner_lr=0.01, inner_steps=inner_steps, outer_lr=outer_lr, learn_inner_lr=learned)
+    inner_lrs = list(learner.inner_lrs) if learned else [0.01] * len(list(learner.reward_model.parameters()))
     stamps = []
     before = _rss_bytes()
     if variant == "plain":
         for _ in range(args.steps + 1):  # the first is a warm-up
-            _plain_step(learner.reward_model, learner.outer_optimizer, algorithm, tasks, 0.01, inner_steps)
+            _plain_step(learner.reward_model, learner.outer_optimizer, algorithm, tasks, inner_lrs, inner_steps)
             stamps.append(time.process_time())
     else:
         batch = meta_batch(tasks)
         with tempfile.TemporaryDirectory() as out:
             cfg = SimpleNamespace(outer_steps=args.steps + 1, checkpoint_every=10**9, valid_every=0, out=out, progress=False,
-                                  learn_inner_lr=False, inner_lr=0.01, valid_adapt_steps=1)
+                                  learn_inner_lr=learned, inner_lr=0.01, valid_adapt_steps=1)
             trainer = make_pretrain_trainer(cfg, learner, _Repeat(batch), {})
             trainer.register_op("post_steps_log", lambda batch: stamps.append(time.process_time()))
             trainer.train()

@@ -10,7 +10,9 @@ from torch import nn
 from pipeline.cli import main
 from pipeline.config import AdaptConfig
 from pipeline.data import PreferenceSetRecipe, build_preference_set
+from pipeline.io import save_safetensors
 from pipeline.meta.adaptation import adapt_reward_model
+from pipeline.meta.pretrain import INNER_LRS, INNER_LRS_SCHEMA
 from pipeline.preferences import QueryTable
 from pipeline.preferences.query_selection import query_scores, select_queries
 from pipeline.rewards import RewardEnsemble
@@ -156,6 +158,29 @@ def test_a_pretrained_checkpoint_is_adapted(dataset_root, tmp_path):
     assert run.result["init"] == str(checkpoint) and run.model.architecture.num_members == 2
 
 
+def _meta_sgd_init(path, step_size):
+    """A checkpoint with a Meta-SGD run's inner_lrs.safetensors beside it: every parameter entry's step ``step_size``
+    but the first layer's weights', which get 0 (so only a run at these step sizes leaves them as they were)."""
+    model = RewardEnsemble(hidden_dim=8, num_members=3, seed=7)
+    checkpoint = model.save(path / "reward_ensemble.safetensors")
+    steps = {name: torch.full_like(p, 0.0 if name == "net.0.weight" else step_size) for name, p in model.named_parameters()}
+    save_safetensors(path / INNER_LRS, steps, {"schema": INNER_LRS_SCHEMA})
+    return model, checkpoint
+
+
+def test_learned_lr_adapts_at_the_meta_sgd_step_sizes(dataset_root, tmp_path):
+    model, checkpoint = _meta_sgd_init(tmp_path, 0.05)
+    learned = adapt_reward_model(_config(dataset_root, tmp_path / "learned", init=str(checkpoint), learned_lr=True, lr=9.0))
+    plain = adapt_reward_model(_config(dataset_root, tmp_path / "plain", init=str(checkpoint), lr=0.05))
+    after, before, one_lr = learned.model.state_dict(), model.state_dict(), plain.model.state_dict()
+    assert torch.equal(after["net.0.weight"], before["net.0.weight"])  # its step size is 0: lr=9.0 is not used
+    assert not torch.equal(one_lr["net.0.weight"], before["net.0.weight"])
+    for name in after:
+        if name != "net.0.weight":
+            assert not torch.equal(after[name], before[name]), name
+    assert learned.result["learned_lr"] is True and plain.result["learned_lr"] is False
+
+
 @pytest.mark.parametrize(
     "override, message",
     [
@@ -166,6 +191,9 @@ def test_a_pretrained_checkpoint_is_adapted(dataset_root, tmp_path):
         ("optimizer=lbfgs", "optimizer must be one of sgd, adam, got 'lbfgs'"),
         ("weight_decay=-0.1", "weight_decay must be >= 0, got -0.1"),
         ("init=missing.safetensors", "missing.safetensors is not a readable safetensors file"),
+        ("learned_lr=true", "learned_lr=true takes SGD steps at a Meta-SGD init's step sizes; got init=scratch optimizer=sgd"),
+        ("learned_lr=true init={ckpt}", "{ckpt} has no inner_lrs.safetensors beside it: only a pretrain run with "
+                                        "learn_inner_lr=true learns step sizes"),
         ("hidden_dim=16", "{ckpt} holds a checkpoint of RewardArchitecture(obs_dim=39, action_dim=4, hidden_dim=8, "
                           "num_members=3, output='tanh'), this run asks for RewardArchitecture(obs_dim=39, action_dim=4, "
                           "hidden_dim=16"),
@@ -176,7 +204,7 @@ def test_bad_command_lines_are_one_line_errors(override, message, dataset_root, 
     checkpoint = RewardEnsemble(hidden_dim=8, num_members=3).save(tmp_path / "init.safetensors")
     init = f"init={checkpoint}" if override.startswith("hidden_dim") else "init=scratch"
     args = ["adapt", f"dataset_root={dataset_root}", f"segment_length={K}", "num_candidates=30", "num_queries=6",
-            "hidden_dim=8", init, override]
+            "hidden_dim=8", init, *override.format(ckpt=checkpoint).split()]
     assert main(args) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith(f"rewardpipe adapt: error: {message.format(root=dataset_root, ckpt=checkpoint)}")

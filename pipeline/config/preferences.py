@@ -153,6 +153,7 @@ class AdaptConfig(RewardModelJob):
     lr: float = MISSING
     optimizer: str = "sgd"  # defaults: configs of runs from before these keys compose
     weight_decay: float = 0.0
+    learned_lr: bool = False
     labels: Optional[str] = None
 
     def __post_init__(self):
@@ -170,6 +171,9 @@ class AdaptConfig(RewardModelJob):
         positive("prior_reward_scale", self.prior_reward_scale)
         one_of("optimizer", self.optimizer, ADAPT_OPTIMIZERS)
         at_least("weight_decay", self.weight_decay, 0)
+        if self.learned_lr and (self.init == "scratch" or self.optimizer != "sgd"):
+            raise ValueError(f"learned_lr=true takes SGD steps at a Meta-SGD init's step sizes; got init={self.init} "
+                             f"optimizer={self.optimizer} (give a pretrain checkpoint and optimizer=sgd)")
 
 
 @dataclass

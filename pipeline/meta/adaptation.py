@@ -6,7 +6,8 @@ into adaptation and held-out episodes, a pool of ``num_candidates`` teacher-labe
 the adaptation episodes, the ``num_queries`` of them chosen by
 :func:`~pipeline.preferences.query_selection.select_queries`, the optional prior-policy pairs, then
 :func:`~pipeline.meta.adapt` (``steps`` full-batch steps at ``lr``: the report's plain SGD for a
-fixed number of epochs, or ``optimizer: adam``, the strong recipe for fresh weights) and the held-out scores before and after. Files in ``out``::
+fixed number of epochs, or ``optimizer: adam``, the strong recipe for fresh weights; ``learned_lr``: SGD at a
+Meta-SGD init's learned per-parameter step sizes) and the held-out scores before and after. Files in ``out``::
 
     reward_ensemble.safetensors   the adapted ensemble (RewardEnsemble.save)
     queries_adapt.safetensors     the K chosen queries with the teacher's labels (QueryTable); with
@@ -52,6 +53,7 @@ from pipeline.data.preference_sets import check_preference_data, load_task_episo
 from pipeline.io import write_json_atomic
 from pipeline.labelling.answers import apply_answers, read_answers
 from pipeline.meta.algorithms import adapt
+from pipeline.meta.pretrain import load_inner_lrs
 from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, label_pairs, make_teacher, split_episodes
 from pipeline.preferences.query_selection import select_queries
 from pipeline.rewards.bradley_terry import evaluate_reward_model
@@ -148,11 +150,13 @@ def adapt_reward_model(cfg: AdaptConfig) -> AdaptRun:
         adapt_pairs = torch.cat([adapt_pairs, gather_segments(prior_episodes, prior_queries.rows, k).to(device)])
 
     # --- adaptation, held-out scores before and after ---
-    adapted = adapt(model, adapt_pairs, cfg.steps, cfg.lr, cfg.optimizer, cfg.weight_decay)
+    lr = [step.to(device) for step in load_inner_lrs(cfg.init, model)] if cfg.learned_lr else cfg.lr
+    adapted = adapt(model, adapt_pairs, cfg.steps, lr, cfg.optimizer, cfg.weight_decay)
     result = {
         "task": cfg.task, "init": cfg.init, "method": cfg.method, "num_queries": cfg.num_queries, "prior": cfg.prior,
         "num_prior_pairs": 0 if prior_queries is None else len(prior_queries), "num_adapt_pairs": len(adapt_pairs),
-        "steps": cfg.steps, "lr": cfg.lr, "optimizer": cfg.optimizer, "weight_decay": cfg.weight_decay, "seed": cfg.seed,
+        "steps": cfg.steps, "lr": cfg.lr, "optimizer": cfg.optimizer, "weight_decay": cfg.weight_decay,
+        "learned_lr": cfg.learned_lr, "seed": cfg.seed,
         "labels": cfg.labels,
         **{f"pre_adaptation/{name}": value for name, value in _metrics(model, heldout_pairs).items()},
         **{f"post_adaptation/{name}": value for name, value in _metrics(adapted, heldout_pairs).items()},
@@ -178,8 +182,11 @@ def preflight(cfg: AdaptConfig) -> None:
     splits = ("valid", "valid_prior") if cfg.prior != "none" else ("valid",)
     check_preference_data(cfg.dataset_root, splits, [cfg.task], cfg.segment_length)
     if cfg.init != "scratch":
-        saved = RewardEnsemble.from_checkpoint(cfg.init).architecture
+        init = RewardEnsemble.from_checkpoint(cfg.init)
+        saved = init.architecture
         asked = RewardArchitecture(hidden_dim=cfg.hidden_dim, num_members=cfg.ensemble_size)
         if saved != asked:
             raise ValueError(f"{cfg.init} holds a checkpoint of {saved}, this run asks for {asked}; "
                              f"set hidden_dim and ensemble_size to match it")
+        if cfg.learned_lr:
+            load_inner_lrs(cfg.init, init)

@@ -40,6 +40,7 @@ same weights, same logged values).
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -54,7 +55,7 @@ from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
 from pipeline.data.episodes import DatasetError
 from pipeline.data.preference_sets import check_preference_data, load_task_episodes, read_recipe
-from pipeline.io import save_safetensors, write_csv_atomic
+from pipeline.io import load_safetensors, save_safetensors, write_csv_atomic
 from pipeline.meta.algorithms import MetaLearner, adapt, meta_batch
 from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, label_pairs, make_teacher, split_episodes
 from pipeline.rewards.bradley_terry import evaluate_reward_model
@@ -65,7 +66,7 @@ from pipeline.runs import CHECKPOINTS, SeededBatches, checkpoint_frames, logged_
 if TYPE_CHECKING:
     from pipeline.config import PretrainConfig
 
-__all__ = ["PretrainRun", "INNER_LRS_SCHEMA", "MetaBatchCollector", "make_pretrain_trainer", "meta_training_tasks", "preflight", "pretrain_reward_model"]
+__all__ = ["PretrainRun", "INNER_LRS_SCHEMA", "MetaBatchCollector", "load_inner_lrs", "make_pretrain_trainer", "meta_training_tasks", "preflight", "pretrain_reward_model"]
 
 INNER_LRS_SCHEMA = "rewardpipe.inner_lrs.v1"
 MODEL, INNER_LRS = "reward_ensemble.safetensors", "inner_lrs.safetensors"
@@ -214,6 +215,20 @@ def _write_outputs(out: Path, learner: MetaLearner, logger: CSVLogger, valid_col
         save_safetensors(out / INNER_LRS, dict(zip(names, learner.inner_lrs)), {"schema": INNER_LRS_SCHEMA})
     write_csv_atomic(out / LOG, logged_rows(logger, _LOG_COLUMNS), _LOG_COLUMNS)
     write_csv_atomic(out / VALID_LOG, logged_rows(logger, valid_columns), valid_columns)
+
+
+def load_inner_lrs(checkpoint: str | os.PathLike, reward_model: RewardEnsemble) -> list[torch.Tensor]:
+    """The learned inner step sizes saved beside a Meta-SGD meta-init (``inner_lrs.safetensors``), one per parameter of
+    ``reward_model``, or a one-line ``ValueError`` where the run learned none or they do not fit the model."""
+    path = Path(checkpoint).parent / INNER_LRS
+    if not path.is_file():
+        raise ValueError(f"{checkpoint} has no {INNER_LRS} beside it: only a pretrain run with learn_inner_lr=true "
+                         f"learns step sizes; adapt it with learned_lr=false")
+    tensors, _ = load_safetensors(path, INNER_LRS_SCHEMA)
+    shapes = {name: tuple(p.shape) for name, p in reward_model.named_parameters()}
+    if {name: tuple(t.shape) for name, t in tensors.items()} != shapes:
+        raise ValueError(f"{path} holds step sizes for other parameters than {checkpoint}'s ensemble")
+    return [tensors[name] for name in shapes]
 
 
 def make_pretrain_trainer(cfg: PretrainConfig, learner: MetaLearner, collector: MetaBatchCollector,
