@@ -9,7 +9,8 @@
 #   INITS="runs/meta-twins/pretrain/maml-all/reward_ensemble.safetensors" bash scripts/select_adaptation.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
-RP=${REWARDPIPE:-.venv/bin/rewardpipe}
+PY=${PYTHON:-.venv/bin/python}
+RP="$PY -m pipeline.cli"   # this checkout's pipeline (a worktree's, when run from one)
 SET=${SET:-data/preference_sets/select-seed1}
 TASKS=${TASKS:-reach-v3,drawer-close-v3,pick-place-v3}
 OUT=${OUT:-runs/select}
@@ -32,4 +33,4 @@ for init in scratch ${INITS:-}; do
     $RP adapt -m $SWEEP init=$init ${grid_list[$i]} "out=$OUT/adapt/$name/$RUN_DIR" hydra.sweep.dir=$OUT/adapt-multirun/$name-$i
   done
 done
-.venv/bin/python scripts/adapt_recipes.py --runs "$OUT/adapt/**" --out $OUT/recipes.csv
+$PY scripts/adapt_recipes.py --runs "$OUT/adapt/**" --out $OUT/recipes.csv
