@@ -34,6 +34,7 @@ steps: 75                 # full-batch steps of adapt() (the report: 75 epochs o
 lr: 0.01                  # step size (SGD: pretrain's inner_lr)
 optimizer: sgd            # sgd (the report's adaptation) | adam (full-batch Adam: a strong recipe for init=scratch)
 weight_decay: 0.0         # L2 coefficient on the weights during adaptation
+adapt_layers: all         # all | last: step only the output layer (the meta-init's features kept)
 learned_lr: false         # true: SGD at the init's learned per-parameter step sizes (a Meta-SGD pretrain run's inner_lrs.safetensors); lr unused
 num_heldout_pairs: 500    # oracle-labelled pairs of the held-out episodes, scored before and after
 seed: 0                   # seeds the split, the pool, the teacher's draws, the prior pairs, the uniform choice, scratch weights

@@ -26,8 +26,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pipeline.io import write_csv_atomic  # noqa: E402
 from pipeline.meta.report import init_label  # noqa: E402
 
-RECIPE = ("optimizer", "lr", "steps", "weight_decay")
+RECIPE = ("optimizer", "lr", "steps", "weight_decay", "adapt_layers")
 CELL = ("task", "num_queries", "seed")
+RECIPE_DEFAULTS = {"adapt_layers": "all"}  # what runs from before the key did
 
 
 def recipe_rows(results: list[dict], metric: str) -> list[dict]:
@@ -35,7 +36,8 @@ def recipe_rows(results: list[dict], metric: str) -> list[dict]:
     runs = defaultdict(dict)  # (init, recipe) -> {cell: accuracy}
     for result in results:
         init = init_label(result["init"])  # the recipe, optimiser included, is the row's other half
-        runs[init, tuple(result[key] for key in RECIPE)][tuple(result[key] for key in CELL)] = result[metric]
+        recipe = {**RECIPE_DEFAULTS, **result}
+        runs[init, tuple(recipe[key] for key in RECIPE)][tuple(result[key] for key in CELL)] = result[metric]
     rows = []
     for init in sorted({init for init, _ in runs}):
         recipes = {recipe: cells for (name, recipe), cells in runs.items() if name == init}

@@ -1,50 +1,70 @@
 #!/usr/bin/env bash
-# Report 003's meta-learning experiments on CPU, then the report's Figures 3-8:
-# 1. pre-train a reward ensemble with MAML, Reptile and iterated MAML on the set's train tasks
-#    (sized to about 8 minutes each on one core; outer_steps are overridable below);
-# 2. adapt each meta-init and a from-scratch ensemble to two valid tasks from K = 10, 25, 50, 100
-#    queries, without and with reweighted prior data, seeds 0, 1, 2 (192 adapt runs);
+# Report 003's meta-learning experiments (issue 15's tables), then the report's Figures 3-8:
+# 1. pre-train a reward ensemble with each algorithm in ALGORITHMS on the set's train tasks
+#    (CPU-sized: about 8 minutes each on one core; outer_steps are overridable below);
+# 2. adapt each meta-init and the two from-scratch baselines to every test task in TASKS from K in KS queries,
+#    for each prior mode in PRIORS and seed in SEEDS:
+#    - scratch: fresh weights, the report's adaptation (75 SGD steps at 0.01);
+#    - scratch-adam: fresh weights, the strong recipe STRONG (chosen by scripts/select_adaptation.sh on held-out
+#      goals of training tasks, never on the test tasks: runs/select/recipes.csv);
+#    - each meta-init with INIT_RECIPE (chosen the same way);
 # 3. held-out accuracy against K per init and prior (mean ± std over seeds), and the queries saved.
-# Every step resumes or redoes only what is missing: pretrain resumes from its checkpoint, and
-# a rerun of adapt rewrites the same result.json (same seed, same pairs).
+# Every step resumes: pretrain from its checkpoint; adaptation per (init, task, seed) cell, whose sweep over K and prior
+# is skipped once it has finished (a cell killed half-way is redone: same seed, same pairs, same result.json).
 #   SET=data/preference_sets/seed0 bash scripts/meta_experiments.sh
+#   PRIORS=none KS=10,25 TASKS=door-close-v3 bash scripts/meta_experiments.sh   # a part of the grid
 #   LAUNCHER=joblib bash scripts/meta_experiments.sh   # step 2's adapt runs side by side (README: Scaling out)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-RP=${REWARDPIPE:-.venv/bin/rewardpipe}
+PY=${PYTHON:-.venv/bin/python}
+RP="$PY -m pipeline.cli"   # this checkout's pipeline (a worktree's, when run from one)
 SET=${SET:-data/preference_sets/seed0}
-TASKS=${TASKS:-drawer-open-v3,lever-pull-v3}
+TASKS=${TASKS:-door-close-v3,drawer-open-v3,lever-pull-v3,shelf-place-v3,sweep-into-v3}   # ML10's five test tasks
+KS=${KS:-10,25,50,100,200}
+PRIORS=${PRIORS:-none,reweighted}
+SEEDS=${SEEDS:-0 1 2}
+ALGORITHMS=${ALGORITHMS:-maml reptile iterated_maml}
 OUT=${OUT:-runs/meta}
 LAUNCHER=${LAUNCHER:-basic}   # Hydra's launcher of the adapt sweeps: basic (one run after another) | joblib | ray | ray_cluster
 LAUNCHER_ARGS=${LAUNCHER_ARGS:-}   # its settings, e.g. hydra.launcher.n_jobs=2 (joblib's default: every core)
+REPORT="optimizer=sgd steps=75 lr=0.01 weight_decay=0"   # the report's adaptation
+STRONG=${STRONG:-"optimizer=adam steps=300 lr=0.001 weight_decay=0.0001"}   # replace with runs/select/recipes.csv's best for scratch
+INIT_RECIPE=${INIT_RECIPE:-$REPORT}   # replace with runs/select/recipes.csv's best for the meta-init
 # CPU-sized pre-training: 5 tasks x (32 support + 32 query) pairs per outer step (the report: 64 + 64);
 # measured CPU s per outer step (benchmarks/meta_step.py --pairs 32): maml 0.75, reptile (5 inner) 0.94,
 # iterated MAML (3 inner) 1.64, so each run below is about 7-8 min of one core (wall time grows with load).
 PRETRAIN="dataset_root=$SET support_pairs=32 query_pairs=32 tasks_per_step=${TASKS_PER_STEP:-5} valid_every=25 checkpoint_every=25 num_threads=1 progress=false"
-MAML_STEPS=${MAML_STEPS:-550}
-REPTILE_STEPS=${REPTILE_STEPS:-450}
-IMAML_STEPS=${IMAML_STEPS:-250}
+declare -A ALGORITHM_ARGS=(
+  [maml]="algorithm=maml inner_steps=1 outer_steps=${MAML_STEPS:-550}"
+  [reptile]="algorithm=reptile inner_steps=5 outer_lr=0.5 outer_steps=${REPTILE_STEPS:-450}"
+  [iterated_maml]="algorithm=iterated_maml inner_steps=3 outer_steps=${IMAML_STEPS:-250}"
+)
 
 # 1. meta-inits (seed 0), each in $OUT/pretrain/<algorithm>
-$RP pretrain $PRETRAIN algorithm=maml inner_steps=1 outer_steps=$MAML_STEPS out=$OUT/pretrain/maml
-$RP pretrain $PRETRAIN algorithm=reptile inner_steps=5 outer_lr=0.5 outer_steps=$REPTILE_STEPS out=$OUT/pretrain/reptile
-$RP pretrain $PRETRAIN algorithm=iterated_maml inner_steps=3 outer_steps=$IMAML_STEPS out=$OUT/pretrain/iterated_maml
-
-# 2. adaptation: one sweep per init (its name goes into out), every K, prior and seed
-for init in scratch maml reptile iterated_maml; do
-  checkpoint=$([ $init = scratch ] && echo scratch || echo $OUT/pretrain/$init/reward_ensemble.safetensors)
-  $RP adapt -m dataset_root=$SET init=$checkpoint task=$TASKS num_queries=10,25,50,100 prior=none,reweighted \
-      seed=0,1,2 "out=$OUT/adapt/\${task}/$init/\${method}-K\${num_queries}-\${prior}-seed\${seed}" \
-      hydra.sweep.dir=$OUT/adapt-multirun/$init hydra/launcher=$LAUNCHER $LAUNCHER_ARGS
+for algorithm in $ALGORITHMS; do
+  $RP pretrain $PRETRAIN ${ALGORITHM_ARGS[$algorithm]} out=$OUT/pretrain/$algorithm
 done
 
-# 2b. the strong from-scratch baseline: fresh weights trained with full-batch Adam (plot-adapt: scratch-adam).
-#     Its recipe is to be chosen on held-out goals of the train tasks; these defaults (Adam 1e-3, 300 steps,
-#     weight decay 1e-4) are a common fresh-weights recipe, not yet selected on anything.
-STRONG="optimizer=adam steps=${STRONG_STEPS:-300} lr=${STRONG_LR:-0.001} weight_decay=${STRONG_WD:-0.0001}"
-$RP adapt -m dataset_root=$SET init=scratch $STRONG task=$TASKS num_queries=10,25,50,100 prior=none,reweighted \
-    seed=0,1,2 "out=$OUT/adapt/\${task}/scratch-adam/\${method}-K\${num_queries}-\${prior}-seed\${seed}" \
-    hydra.sweep.dir=$OUT/adapt-multirun/scratch-adam hydra/launcher=$LAUNCHER $LAUNCHER_ARGS
+# 2. adaptation: one sweep over K and prior per (init, task, seed), skipped once done
+adapt_cell() {  # name init recipe task seed
+  local done=$OUT/adapt/.done/$1-$4-seed$5
+  [ -f "$done" ] && return 0
+  $RP adapt -m dataset_root=$SET init=$2 $3 task=$4 num_queries=$KS prior=$PRIORS seed=$5 \
+      "out=$OUT/adapt/\${task}/$1/\${method}-K\${num_queries}-\${prior}-seed\${seed}" \
+      hydra.sweep.dir=$OUT/adapt-multirun/$1-$4-seed$5 hydra/launcher=$LAUNCHER $LAUNCHER_ARGS
+  mkdir -p "$(dirname "$done")" && echo "$KS $PRIORS" > "$done"
+}
+for task in ${TASKS//,/ }; do
+  for seed in $SEEDS; do
+    adapt_cell scratch scratch "$REPORT" $task $seed
+    adapt_cell scratch-adam scratch "$STRONG" $task $seed
+    for algorithm in $ALGORITHMS; do
+      adapt_cell $algorithm $OUT/pretrain/$algorithm/reward_ensemble.safetensors "$INIT_RECIPE" $task $seed
+    done
+  done
+done
 
-# 3. Figures 3-8: <task>_<prior>_<method>.png/.pdf, table.csv, queries_saved.csv
-$RP plot-adapt "runs_glob=$OUT/adapt/**" out=$OUT/figures
+# 3. Figures 3-8: <task>_<prior>_<method>.png/.pdf, table.csv, queries_saved.csv (queries saved against the strong
+#    baseline), and each init's accuracy before adaptation
+$RP plot-adapt "runs_glob=$OUT/adapt/**" reference=scratch-adam out=$OUT/figures
+$RP plot-adapt "runs_glob=$OUT/adapt/**" reference=scratch-adam metric=pre_adaptation/accuracy out=$OUT/figures-before

@@ -191,6 +191,7 @@ def test_learned_lr_adapts_at_the_meta_sgd_step_sizes(dataset_root, tmp_path):
         ("optimizer=lbfgs", "optimizer must be one of sgd, adam, got 'lbfgs'"),
         ("weight_decay=-0.1", "weight_decay must be >= 0, got -0.1"),
         ("init=missing.safetensors", "missing.safetensors is not a readable safetensors file"),
+        ("adapt_layers=first", "adapt_layers must be one of all, last, got 'first'"),
         ("learned_lr=true", "learned_lr=true takes SGD steps at a Meta-SGD init's step sizes; got init=scratch optimizer=sgd"),
         ("learned_lr=true init={ckpt}", "{ckpt} has no inner_lrs.safetensors beside it: only a pretrain run with "
                                         "learn_inner_lr=true learns step sizes"),

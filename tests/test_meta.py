@@ -265,6 +265,21 @@ def test_adam_adaptation_and_weight_decay():
             adapt(model, pairs, steps=1, lr=0.01, **kwargs)
 
 
+@pytest.mark.parametrize("optimizer", ADAPT_OPTIMIZERS)
+def test_adapting_the_last_layer_only_leaves_the_features_as_the_init_has_them(optimizer):
+    model = RewardEnsemble(hidden_dim=8, num_members=2, seed=6)
+    pairs = make_pairs(17, num_pairs=16, dtype=torch.float32)
+    head = adapt(model, pairs, steps=20, lr=0.05, optimizer=optimizer, layers="last")
+    last = [name for name, _ in model.named_parameters()][-2:]  # the output layer's weight and bias
+    for name, value in head.named_parameters():
+        assert torch.equal(value, model.state_dict()[name]) != (name in last), name
+        assert value.requires_grad, name  # frozen only while adapting
+    start = evaluate_reward_model(model, pairs)["loss_preference"]
+    assert evaluate_reward_model(head, pairs)["loss_preference"] < start - 1e-3
+    with pytest.raises(ValueError, match="layers must be one of all, last, got 'first'"):
+        adapt(model, pairs, steps=1, lr=0.01, layers="first")
+
+
 @pytest.mark.parametrize("algorithm", META_ALGORITHMS)
 def test_meta_training_lowers_the_post_adaptation_loss(algorithm):
     # The report's formulation: each task's pairs are both the support and the query set.

@@ -154,10 +154,11 @@ class AdaptConfig(RewardModelJob):
     optimizer: str = "sgd"  # defaults: configs of runs from before these keys compose
     weight_decay: float = 0.0
     learned_lr: bool = False
+    adapt_layers: str = "all"
     labels: Optional[str] = None
 
     def __post_init__(self):
-        from pipeline.meta.algorithms import ADAPT_OPTIMIZERS
+        from pipeline.meta.algorithms import ADAPT_LAYERS, ADAPT_OPTIMIZERS
         from pipeline.preferences.query_selection import QUERY_METHODS
 
         check_task(self.task)
@@ -170,6 +171,7 @@ class AdaptConfig(RewardModelJob):
         positive("lr", self.lr)
         positive("prior_reward_scale", self.prior_reward_scale)
         one_of("optimizer", self.optimizer, ADAPT_OPTIMIZERS)
+        one_of("adapt_layers", self.adapt_layers, ADAPT_LAYERS)
         at_least("weight_decay", self.weight_decay, 0)
         if self.learned_lr and (self.init == "scratch" or self.optimizer != "sgd"):
             raise ValueError(f"learned_lr=true takes SGD steps at a Meta-SGD init's step sizes; got init={self.init} "

@@ -3,6 +3,6 @@
 The jobs (``pretrain``, ``adaptation``, ``report``) are imported from their own modules, not from here:
 the config checks and SAC's feedback import the algorithms only.
 """
-from pipeline.meta.algorithms import ADAPT_OPTIMIZERS, META_ALGORITHMS, MetaLearner, adapt, meta_batch
+from pipeline.meta.algorithms import ADAPT_LAYERS, ADAPT_OPTIMIZERS, META_ALGORITHMS, MetaLearner, adapt, meta_batch
 
-__all__ = ["META_ALGORITHMS", "ADAPT_OPTIMIZERS", "MetaLearner", "adapt", "meta_batch"]
+__all__ = ["META_ALGORITHMS", "ADAPT_LAYERS", "ADAPT_OPTIMIZERS", "MetaLearner", "adapt", "meta_batch"]

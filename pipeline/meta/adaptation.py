@@ -151,12 +151,12 @@ def adapt_reward_model(cfg: AdaptConfig) -> AdaptRun:
 
     # --- adaptation, held-out scores before and after ---
     lr = [step.to(device) for step in load_inner_lrs(cfg.init, model)] if cfg.learned_lr else cfg.lr
-    adapted = adapt(model, adapt_pairs, cfg.steps, lr, cfg.optimizer, cfg.weight_decay)
+    adapted = adapt(model, adapt_pairs, cfg.steps, lr, cfg.optimizer, cfg.weight_decay, cfg.adapt_layers)
     result = {
         "task": cfg.task, "init": cfg.init, "method": cfg.method, "num_queries": cfg.num_queries, "prior": cfg.prior,
         "num_prior_pairs": 0 if prior_queries is None else len(prior_queries), "num_adapt_pairs": len(adapt_pairs),
         "steps": cfg.steps, "lr": cfg.lr, "optimizer": cfg.optimizer, "weight_decay": cfg.weight_decay,
-        "learned_lr": cfg.learned_lr, "seed": cfg.seed,
+        "learned_lr": cfg.learned_lr, "adapt_layers": cfg.adapt_layers, "seed": cfg.seed,
         "labels": cfg.labels,
         **{f"pre_adaptation/{name}": value for name, value in _metrics(model, heldout_pairs).items()},
         **{f"post_adaptation/{name}": value for name, value in _metrics(adapted, heldout_pairs).items()},

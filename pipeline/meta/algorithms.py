@@ -36,7 +36,7 @@ from torch import nn
 
 from pipeline.rewards.bradley_terry import BradleyTerryLoss
 
-__all__ = ["META_ALGORITHMS", "ADAPT_OPTIMIZERS", "MetaLearner", "adapt", "meta_batch"]
+__all__ = ["META_ALGORITHMS", "ADAPT_LAYERS", "ADAPT_OPTIMIZERS", "MetaLearner", "adapt", "meta_batch"]
 
 META_ALGORITHMS = ("maml", "fomaml", "reptile", "iterated_maml")
 _SECOND_ORDER = ("maml", "iterated_maml")
@@ -234,6 +234,7 @@ def meta_batch(task_batches: Sequence[tuple[TensorDictBase, TensorDictBase]]) ->
 
 
 ADAPT_OPTIMIZERS = ("sgd", "adam")
+ADAPT_LAYERS = ("all", "last")  # adapt every layer, or only the last (the features stay the meta-init's)
 
 
 def adapt(
@@ -243,6 +244,7 @@ def adapt(
     lr: float | Sequence[torch.Tensor],
     optimizer: str = "sgd",
     weight_decay: float = 0.0,
+    layers: str = "all",
 ) -> nn.Module:
     """A copy of ``reward_model`` after ``steps`` full-batch steps on ``pairs``: the report's adaptation.
 
@@ -259,11 +261,15 @@ def adapt(
             parameter (a :class:`MetaLearner`'s learned ``inner_lrs``).
         optimizer (str): one of :data:`ADAPT_OPTIMIZERS`.
         weight_decay (float): L2 coefficient on the weights, ``>= 0``.
+        layers (str): one of :data:`ADAPT_LAYERS`: ``last`` steps only the parameters of the last module that
+            has any (the output layer), the rest stay as the init has them.
     """
     if optimizer not in ADAPT_OPTIMIZERS:
         raise ValueError(f"optimizer must be one of {', '.join(ADAPT_OPTIMIZERS)}, got {optimizer!r}")
     if not weight_decay >= 0:
         raise ValueError(f"weight_decay must be >= 0, got {weight_decay}")
+    if layers not in ADAPT_LAYERS:
+        raise ValueError(f"layers must be one of {', '.join(ADAPT_LAYERS)}, got {layers!r}")
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"steps must be an int >= 1, got {steps!r}")
     if len(pairs) == 0:
@@ -273,8 +279,16 @@ def adapt(
     lrs = [lr] * len(params) if isinstance(lr, (int, float)) else [step.detach() for step in lr]
     if len(lrs) != len(params):
         raise ValueError(f"lr must be a number or {len(params)} tensors (one per parameter), got {len(lrs)}")
+    frozen = []
+    if layers == "last":  # the last module holding parameters is the output layer
+        head = [m for m in adapted.modules() if next(m.parameters(recurse=False), None) is not None][-1]
+        stepped = {id(p) for p in head.parameters(recurse=False)}
+        frozen = [p for p in params if id(p) not in stepped]
+        params, lrs = map(list, zip(*[(p, step) for p, step in zip(params, lrs) if id(p) in stepped]))
     if isinstance(lr, (int, float)) and not lr > 0:
         raise ValueError(f"lr must be > 0, got {lr}")
+    for p in frozen:
+        p.requires_grad_(False)
     loss_fn = BradleyTerryLoss(adapted)
     if optimizer == "adam":
         if not isinstance(lr, (int, float)):
@@ -284,10 +298,12 @@ def adapt(
             adam.zero_grad()
             loss_fn(pairs)["loss_preference"].backward()
             adam.step()
-        return adapted
-    for _ in range(steps):
-        grads = torch.autograd.grad(loss_fn(pairs)["loss_preference"], params)
-        with torch.no_grad():
-            for p, grad, step in zip(params, grads, lrs):
-                p.sub_(step * (grad + weight_decay * p) if weight_decay else step * grad)
+    else:
+        for _ in range(steps):
+            grads = torch.autograd.grad(loss_fn(pairs)["loss_preference"], params)
+            with torch.no_grad():
+                for p, grad, step in zip(params, grads, lrs):
+                    p.sub_(step * (grad + weight_decay * p) if weight_decay else step * grad)
+    for p in frozen:
+        p.requires_grad_(True)
     return adapted
