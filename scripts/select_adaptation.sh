@@ -15,16 +15,16 @@ SET=${SET:-data/preference_sets/select-seed1}
 TASKS=${TASKS:-reach-v3,drawer-close-v3,pick-place-v3}
 OUT=${OUT:-runs/select}
 SWEEP="dataset_root=$SET task=$TASKS num_queries=${KS:-10,25,100} prior=none seed=${SEEDS:-0,1}"
-RUN_DIR='${task}/${optimizer}-lr${lr}-steps${steps}-wd${weight_decay}-K${num_queries}-seed${seed}'
+RUN_DIR='${task}/${optimizer}-lr${lr}-steps${steps}-wd${weight_decay}-${adapt_layers}-K${num_queries}-seed${seed}'
 
 $RP dataset root=$SET seed=1 'train_tasks=[]' "valid_tasks=[$TASKS]" num_goals=5 num_workers=${NUM_WORKERS:-1} progress=false
 
 # Each grid is one Hydra sweep of `rewardpipe adapt` (the cartesian product of its lists). A run costs ~1.6 ms of one core
 # per pair and step (K = 100 at 300 steps: ~50 s), so the grids are sized to about 50 min (fresh weights) and 15 min
 # (a meta-init) of one core. Fresh weights: the report's SGD and full-batch Adam; a meta-init: short SGD (the report's
-# adaptation) and Adam.
+# adaptation), Adam, and SGD on the output layer alone (the meta-init's features kept).
 SCRATCH_GRIDS=${SCRATCH_GRIDS:-"optimizer=sgd lr=0.01,0.1 steps=75,300 weight_decay=0;optimizer=adam lr=0.001,0.003 steps=100,300 weight_decay=0,0.01"}
-INIT_GRIDS=${INIT_GRIDS:-"optimizer=sgd lr=0.01,0.03,0.1 steps=10,75 weight_decay=0;optimizer=adam lr=0.001 steps=100,300 weight_decay=0"}
+INIT_GRIDS=${INIT_GRIDS:-"optimizer=sgd lr=0.01,0.03,0.1 steps=10,75 weight_decay=0;optimizer=adam lr=0.001 steps=100,300 weight_decay=0;optimizer=sgd lr=0.1,0.3 steps=75 weight_decay=0 adapt_layers=last"}
 for init in scratch ${INITS:-}; do
   name=$([ $init = scratch ] && echo scratch || basename "$(dirname "$init")")
   grids=$([ $init = scratch ] && echo "$SCRATCH_GRIDS" || echo "$INIT_GRIDS")
