@@ -7,7 +7,8 @@
 #    - scratch: fresh weights, the report's adaptation (75 SGD steps at 0.01);
 #    - scratch-adam: fresh weights, the strong recipe STRONG (chosen by scripts/select_adaptation.sh on held-out
 #      goals of training tasks, never on the test tasks: runs/select/recipes.csv);
-#    - each meta-init with INIT_RECIPE (chosen the same way);
+#    - each meta-init with the report's adaptation, and with INIT_RECIPE (chosen the same way) as <algorithm>-selected
+#      where that differs;
 # 3. held-out accuracy against K per init and prior (mean ± std over seeds), and the queries saved.
 # Every step resumes: pretrain from its checkpoint; adaptation per (init, task, seed) cell, whose sweep over K and prior
 # is skipped once it has finished (a cell killed half-way is redone: same seed, same pairs, same result.json).
@@ -59,7 +60,9 @@ for task in ${TASKS//,/ }; do
     adapt_cell scratch scratch "$REPORT" $task $seed
     adapt_cell scratch-adam scratch "$STRONG" $task $seed
     for algorithm in $ALGORITHMS; do
-      adapt_cell $algorithm $OUT/pretrain/$algorithm/reward_ensemble.safetensors "$INIT_RECIPE" $task $seed
+      adapt_cell $algorithm $OUT/pretrain/$algorithm/reward_ensemble.safetensors "$REPORT" $task $seed
+      [ "$INIT_RECIPE" = "$REPORT" ] || \
+        adapt_cell $algorithm-selected $OUT/pretrain/$algorithm/reward_ensemble.safetensors "$INIT_RECIPE" $task $seed
     done
   done
 done

@@ -40,6 +40,7 @@ def adapt_runs(tmp_path):
 def test_init_labels_name_the_pretrain_algorithm_or_folder(adapt_runs):
     assert init_label("scratch") == "scratch" and init_label("scratch", "adam") == "scratch-adam"
     assert init_label(str(adapt_runs / "pretrain" / "maml" / "reward_ensemble.safetensors")) == "maml"
+    assert init_label(str(adapt_runs / "pretrain" / "maml" / "reward_ensemble.safetensors"), "sgd", "last") == "maml-last"
     assert init_label(str(adapt_runs / "pretrain" / "reptile" / "reward_ensemble.safetensors")) == "reptile"  # folder name
     excluding = adapt_runs / "pretrain" / "maml-no-twins"
     excluding.mkdir()

@@ -53,11 +53,12 @@ class AdaptPoint:
     seeds: int
 
 
-def init_label(init: str, optimizer: str = "sgd") -> str:
+def init_label(init: str, optimizer: str = "sgd", adapt_layers: str = "all") -> str:
     """``scratch``, the pretrain run's ``algorithm`` (its ``config.yaml`` beside the checkpoint) with the training
     tasks it left out (``maml-without-drawer-close-door-open``), or the checkpoint's folder; ``-adam`` appended when
-    the run adapted with Adam (``scratch-adam``: the strong from-scratch baseline)."""
-    suffix = "" if optimizer == "sgd" else f"-{optimizer}"
+    the run adapted with Adam (``scratch-adam``: the strong from-scratch baseline), ``-last`` when it adapted the
+    output layer alone (``maml-last``)."""
+    suffix = ("" if optimizer == "sgd" else f"-{optimizer}") + ("" if adapt_layers == "all" else f"-{adapt_layers}")
     if init == "scratch":
         return init + suffix
     config = Path(init).parent / RUN_CONFIG
@@ -90,7 +91,8 @@ def load_adapt_results(runs_glob: str, metric: str) -> list[dict]:
         if missing:
             raise ValueError(f"{path} has no {', '.join(missing)}; known metrics: "
                              f"{', '.join(key for key in result if key.startswith(('pre_', 'post_')))}")
-        results.append({**result, "init_label": init_label(result["init"], result.get("optimizer", "sgd")), "path": str(path.parent)})
+        results.append({**result, "init_label": init_label(result["init"], result.get("optimizer", "sgd"), result.get("adapt_layers", "all")),
+                        "path": str(path.parent)})
     return results
 
 
