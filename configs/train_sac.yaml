@@ -45,7 +45,8 @@ optim:
   lr: 3.0e-4              # Adam learning rate of actor, critics and temperature (one Adam over all)
   tau: 0.005              # Polyak rate of the target critics, after every update
   utd_ratio: 0.5          # updates per collected frame (PEBBLE: 1); updates per batch = utd_ratio * frames_per_batch;
-                          # 0.5 solves door-close-v3 in 30k frames (3 seeds) at ~100 frames/s on one CPU core
+                          # 0.5: door-close-v3 closed by 30k frames in 3 of 6 seeds at ~100 frames/s on one CPU core;
+                          # 1.0 was no better there (2 of 5, twice the CPU; README)
   max_grad_norm: null     # clip of the global gradient norm (null: none, as PEBBLE)
 
 reward:
