@@ -24,6 +24,12 @@ METRICS = {"train success": "train/episode_success", "eval success": "eval/succe
 SUCCESS = ("train success", "eval success")  # what the target is about; the env return tells runs apart when none succeeds
 
 
+def logged_frames(run) -> float:
+    """The last frame any metric of ``run`` was logged at: a resumed run's episodes may end a batch before its last
+    frame (a stop at 19.6k frames shifts them by 400), its evaluation and optimiser steps do not."""
+    return max(frames.max() for frames, _ in run.curves.values())
+
+
 def summarise(runs, last: float, baseline: str, at_frames: int | None = None) -> list[dict]:
     """One row per (method, budget): seeds, mean and std of each metric's window mean, Welch's p against ``baseline``.
 
@@ -117,7 +123,7 @@ def main() -> None:
         parser.error(f"--at-frames must be >= 1, got {args.at_frames}")
 
     runs = load_runs(runs_glob=args.runs_glob, group_by=["name", "feedback.budget"], metrics=list(METRICS.values()))
-    unfinished = [run for run in runs if run.curves["train/episode_success"][0].max() < args.min_frames]
+    unfinished = [run for run in runs if logged_frames(run) < args.min_frames]
     for run in unfinished:
         print(f"left out (fewer than {args.min_frames} frames logged): {run.path}")
     runs = [run for run in runs if run not in unfinished]

@@ -27,6 +27,13 @@ def _run(method: str, budget: int, seed: int, late_success: float) -> Run:
                 "train/episode_return": (frames, 1000 * success)})
 
 
+def test_a_run_is_as_far_as_its_latest_logged_metric(script):
+    run = _run("pebble", 25, 1, 1.0)
+    frames, success = run.curves["train/episode_success"]
+    run.curves["train/episode_success"] = (frames[:-1] - 4, success[:-1])  # episodes ended at 86, the run at 100
+    assert script.logged_frames(run) == 100
+
+
 def test_rows_average_the_last_window_per_method_and_budget(script):
     runs = [_run("sac-pebble", 10, s, v) for s, v in ((1, 0.0), (2, 0.2))]
     runs += [_run("sac-few-shot", 10, s, v) for s, v in ((1, 0.9), (2, 1.0))]
