@@ -26,9 +26,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pipeline.io import write_csv_atomic  # noqa: E402
 from pipeline.meta.report import init_label  # noqa: E402
 
-RECIPE = ("optimizer", "lr", "steps", "weight_decay", "adapt_layers")
+RECIPE = ("optimizer", "lr", "steps", "weight_decay", "adapt_layers", "learned_lr")
 CELL = ("task", "num_queries", "seed")
-RECIPE_DEFAULTS = {"adapt_layers": "all"}  # what runs from before the key did
+RECIPE_DEFAULTS = {"adapt_layers": "all", "learned_lr": False}  # what runs from before these keys did
 
 
 def recipe_rows(results: list[dict], metric: str) -> list[dict]:

@@ -45,6 +45,6 @@ def test_main_writes_the_table_and_the_best_recipe_per_init(script, tmp_path, ca
     script.main(["--runs", str(tmp_path / "runs" / "**"), "--out", str(tmp_path / "recipes.csv")])
     best = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert best["scratch"]["optimizer"] == "sgd" and best["scratch"]["mean"] == pytest.approx(0.655)
-    assert (tmp_path / "recipes.csv").read_text().splitlines()[0].startswith("init,optimizer,lr,steps,weight_decay,adapt_layers,mean")
+    assert (tmp_path / "recipes.csv").read_text().splitlines()[0].startswith("init,optimizer,lr,steps,weight_decay,adapt_layers,learned_lr,mean")
     with pytest.raises(SystemExit, match="matches no folder"):
         script.main(["--runs", str(tmp_path / "none" / "**"), "--out", str(tmp_path / "x.csv")])
