@@ -14,7 +14,6 @@ The last line is one JSON object: the best recipe per init.
 from __future__ import annotations
 
 import argparse
-import glob
 import json
 import sys
 from collections import defaultdict
@@ -24,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pipeline.io import write_csv_atomic  # noqa: E402
-from pipeline.meta.report import init_label  # noqa: E402
+from pipeline.meta.report import init_label, load_adapt_results  # noqa: E402
 
 RECIPE = ("optimizer", "lr", "steps", "weight_decay", "adapt_layers", "learned_lr")
 CELL = ("task", "num_queries", "seed")
@@ -63,12 +62,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", required=True, help="the CSV to write, one row per (init, recipe)")
     parser.add_argument("--metric", default="post_adaptation/accuracy", help="a result.json key")
     args = parser.parse_args(argv)
-    paths = sorted(glob.glob(str(Path(args.runs) / "result.json"), recursive=True))
-    if not paths:
-        raise SystemExit(f"--runs {args.runs!r} matches no folder with a result.json")
-    results = [json.loads(Path(path).read_text()) for path in paths]
-    if args.metric not in results[0]:
-        raise SystemExit(f"--metric {args.metric!r} is not a result.json key; try post_adaptation/accuracy")
+    try:  # plot-adapt's reader: every result.json under the glob, each checked for the keys and the metric
+        results = load_adapt_results(args.runs, args.metric)
+    except ValueError as error:
+        raise SystemExit(f"--runs {args.runs!r} matches no folder with a result.json" if "no result.json" in str(error)
+                         else str(error)) from None
     rows = recipe_rows(results, args.metric)
     columns = list(dict.fromkeys(key for row in rows for key in row))  # inits run at other Ks add columns
     write_csv_atomic(args.out, rows, columns)
