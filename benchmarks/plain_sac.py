@@ -39,11 +39,13 @@ CHECKPOINT = "checkpoint.pt"
 RESUMABLE = ("total_frames",)  # may differ between a run and its resumption
 
 
-def mlp(sizes: list[int]) -> nn.Sequential:
+def mlp(sizes: list[int], layer_norm: bool = False) -> nn.Sequential:
+    """Linear layers with ReLUs between; ``layer_norm``: a parameter-free LayerNorm before each ReLU."""
     layers = []
     for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
-        layers += [nn.Linear(fan_in, fan_out), nn.ReLU()]
-    return nn.Sequential(*layers[:-1])
+        layers += [nn.Linear(fan_in, fan_out), *([nn.LayerNorm(fan_out, elementwise_affine=False)] if layer_norm else []),
+                   nn.ReLU()]
+    return nn.Sequential(*layers[:-2 if layer_norm else -1])
 
 
 class Actor(nn.Module):
@@ -71,10 +73,10 @@ class PlainSAC:
     """The networks, their three Adam optimisers and CleanRL's update, on plain tensors."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], lr: float, alpha_init: float, gamma: float, tau: float,
-                 alpha_loss: str = "cleanrl", update_order: str = "sequential"):
+                 alpha_loss: str = "cleanrl", update_order: str = "sequential", critic_layer_norm: bool = False):
         self.actor = Actor(obs_dim, act_dim, hidden)
-        self.q1, self.q2 = mlp([obs_dim + act_dim, *hidden, 1]), mlp([obs_dim + act_dim, *hidden, 1])
-        self.q1_target, self.q2_target = mlp([obs_dim + act_dim, *hidden, 1]), mlp([obs_dim + act_dim, *hidden, 1])
+        self.q1, self.q2, self.q1_target, self.q2_target = (
+            mlp([obs_dim + act_dim, *hidden, 1], critic_layer_norm) for _ in range(4))
         self.q1_target.load_state_dict(self.q1.state_dict())
         self.q2_target.load_state_dict(self.q2.state_dict())
         self.log_alpha = torch.tensor([np.log(alpha_init)], dtype=torch.float32, requires_grad=True)
@@ -136,6 +138,27 @@ class PlainSAC:
                     tp.lerp_(p, self.tau)
 
 
+class StateEntropyBonus:
+    """PEBBLE's unsupervised reward: each state's distance to its k-th nearest stored state, over its running std.
+
+    The running statistics are gymnasium's ``RunningMeanStd`` (a prior of count 1e-4, variance 1), as rewardpipe's.
+    """
+
+    def __init__(self, k: int):
+        self.k, self.count, self.mean, self.var = k, 1e-4, 0.0, 1.0
+
+    @torch.no_grad()
+    def __call__(self, obs: torch.Tensor, stored: torch.Tensor) -> torch.Tensor:
+        distances = torch.cdist(obs, stored)  # the state itself is its nearest neighbour, as PEBBLE's
+        bonus = distances.topk(min(self.k + 1, stored.shape[0]), dim=1, largest=False).values[:, -1:]
+        values = bonus.double()
+        batch_mean, batch_var, batch_count = values.mean().item(), values.var(correction=0).item(), values.numel()
+        delta, total = batch_mean - self.mean, self.count + batch_count
+        self.var = (self.var * self.count + batch_var * batch_count + delta**2 * self.count * batch_count / total) / total
+        self.mean, self.count = self.mean + delta * batch_count / total, total
+        return bonus / (self.var + 1e-8) ** 0.5
+
+
 def evaluate(actor: Actor, envs: list) -> tuple[float, float]:
     """One deterministic episode per env, each on the next goal variation its seed draws: (success rate, mean return)."""
     successes, returns = [], []
@@ -185,6 +208,7 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--buffer-size", type=int, default=100_000)                   # buffer.capacity
     parser.add_argument("--batch-size", type=int, default=256)                        # buffer.batch_size
     parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256])          # model.hidden_sizes
+    parser.add_argument("--critic-layer-norm", action="store_true")                  # model.critic_layer_norm
     parser.add_argument("--gamma", type=float, default=0.99)                          # loss.gamma
     parser.add_argument("--alpha-init", type=float, default=0.1)                      # loss.alpha_init
     parser.add_argument("--lr", type=float, default=3e-4)                             # optim.lr
@@ -192,6 +216,8 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--utd-ratio", type=float, default=0.5)                       # optim.utd_ratio
     parser.add_argument("--alpha-loss", choices=("cleanrl", "log_alpha"), default="cleanrl")  # (TorchRL: log_alpha)
     parser.add_argument("--update-order", choices=("sequential", "joint"), default="sequential")  # (rewardpipe: joint)
+    parser.add_argument("--unsupervised-frames", type=int, default=0)                 # feedback.unsupervised_frames
+    parser.add_argument("--entropy-k", type=int, default=5)                           # feedback.entropy_k
     parser.add_argument("--eval-every", type=int, default=2500)                       # eval.every_frames
     parser.add_argument("--eval-episodes", type=int, default=4)                       # eval.num_episodes
     parser.add_argument("--checkpoint-every", type=int, default=10_000)               # checkpoint.every_frames
@@ -203,12 +229,17 @@ def train(args: argparse.Namespace) -> dict:
     """Run the loop with ``args`` (:func:`parser`'s); returns the last training and evaluation success and frames/s."""
     if args.num_envs < 1 or args.frames_per_batch % args.num_envs:
         raise ValueError(f"--frames-per-batch {args.frames_per_batch} must be a multiple of --num-envs {args.num_envs}")
+    if args.unsupervised_frames < 0 or args.entropy_k < 1:
+        raise ValueError(f"--unsupervised-frames must be >= 0 and --entropy-k >= 1, got {args.unsupervised_frames} "
+                         f"and {args.entropy_k}")
 
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
     torch.set_num_threads(1)
     args.run_dir.mkdir(parents=True, exist_ok=True)
-    config = {"name": "plain-sac" + ("" if args.alpha_loss == "cleanrl" else "-log-alpha"), "seed": args.seed, "env": {"task": args.task}} | {
+    name = "plain-sac" + ("" if args.alpha_loss == "cleanrl" else "-log-alpha") + ("-ln" if args.critic_layer_norm else "") \
+        + ("-unsup" if args.unsupervised_frames else "")
+    config = {"name": name, "seed": args.seed, "env": {"task": args.task}} | {
         key: (str(value) if isinstance(value, Path) else value) for key, value in vars(args).items()}
     checkpoint = args.run_dir / CHECKPOINT
     if checkpoint.exists():
@@ -227,7 +258,8 @@ def train(args: argparse.Namespace) -> dict:
         env.reset(seed=args.seed + EVAL_SEED_OFFSET + i)
     obs_dim, act_dim = envs[0].observation_space.shape[0], envs[0].action_space.shape[0]
     sac = PlainSAC(obs_dim, act_dim, args.hidden, args.lr, args.alpha_init, args.gamma, args.tau, args.alpha_loss,
-                   args.update_order)
+                   args.update_order, args.critic_layer_norm)
+    bonus = StateEntropyBonus(args.entropy_k)  # in place of the reward until init_random_frames + unsupervised_frames
     buffer = {name: torch.zeros(args.buffer_size, size) for name, size in
               (("obs", obs_dim), ("action", act_dim), ("reward", 1), ("next_obs", obs_dim))}
     counters = {"stored": 0, "cursor": 0, "frames": 0, "next_eval": args.eval_every, "updates_due": 0.0}
@@ -237,6 +269,7 @@ def train(args: argparse.Namespace) -> dict:
         for name, tensor in state["buffer"].items():
             buffer[name].copy_(tensor)
         counters = state["counters"]
+        bonus.count, bonus.mean, bonus.var = counters.pop("bonus", (1e-4, 0.0, 1.0))
         torch.set_rng_state(state["torch_rng"])
         log.drop_after(counters["frames"])
     stored, cursor, frames, next_eval, updates_due = (counters[k] for k in ("stored", "cursor", "frames", "next_eval", "updates_due"))
@@ -276,7 +309,10 @@ def train(args: argparse.Namespace) -> dict:
             updates_due += args.utd_ratio * args.frames_per_batch
             while updates_due >= 1:
                 index = torch.randint(stored, (args.batch_size,))
-                sac.update(*(buffer[name][index] for name in ("obs", "action", "reward", "next_obs")))
+                obs, action, reward, next_obs = (buffer[name][index] for name in ("obs", "action", "reward", "next_obs"))
+                if frames < args.init_random_frames + args.unsupervised_frames:
+                    reward = bonus(obs, buffer["obs"][:stored])
+                sac.update(obs, action, reward, next_obs)
                 updates_due -= 1
         if args.eval_every and frames >= next_eval:
             next_eval = (frames // args.eval_every + 1) * args.eval_every
@@ -287,7 +323,8 @@ def train(args: argparse.Namespace) -> dict:
                   f"{eval_return:.0f}, {(frames - start_frames) / (time.perf_counter() - start):.0f} frames/s", flush=True)
         if frames >= next_checkpoint or frames >= args.total_frames:
             next_checkpoint = frames + args.checkpoint_every
-            counters = {"stored": stored, "cursor": cursor, "frames": frames, "next_eval": next_eval, "updates_due": updates_due}
+            counters = {"stored": stored, "cursor": cursor, "frames": frames, "next_eval": next_eval, "updates_due": updates_due,
+                        "bonus": (bonus.count, bonus.mean, bonus.var)}
             data = io.BytesIO()
             torch.save({"sac": sac.state_dict(), "buffer": buffer, "counters": counters, "torch_rng": torch.get_rng_state()}, data)
             write_bytes_atomic(checkpoint, data.getvalue())

@@ -35,6 +35,7 @@ buffer:
 model:
   hidden_sizes: [256, 256]  # actor and each critic (PEBBLE: 3x256, HS22: 2x1024; 2x256 is CPU-sized)
   activation: relu        # relu | tanh
+  critic_layer_norm: false  # a parameter-free LayerNorm after each critic hidden layer (RLPD, BRO)
 
 loss:
   gamma: 0.99             # discount

@@ -15,6 +15,7 @@ from pipeline.rewards import RewardEnsemble
 from pipeline.rl.feedback import EpisodeIndex, FeedbackHook, segment_starts_in, true_return_accuracy
 from pipeline.rl.state_entropy import StateEntropyReward
 from pipeline.rl.sac import SafeReplayBuffer, make_sac_trainer, train_sac
+from tests.scripts import BENCHMARKS, load_script
 from transforms import PreferenceReward
 
 NUM_ENVS, STEPS, EPISODE = 2, 30, 40  # batches of 30 steps per env, episodes of 40 steps: episodes span batches
@@ -263,6 +264,19 @@ def test_state_entropy_bonus_is_the_scaled_kth_neighbour_distance_until_its_last
     assert entropy.stats.count.item() == pytest.approx(7, abs=1e-3)
     collect(trainer, buffer, index, 1)  # 120 frames: the phase is over
     assert torch.equal(entropy(sample.clone())["next", "reward"], sample["next", "reward"])
+
+
+def test_the_plain_sac_state_entropy_bonus_is_rewardpipes():
+    """benchmarks/plain_sac.py's bonus, batch after batch, equals StateEntropyReward's (distances and running std)."""
+    plain = load_script("plain_sac", BENCHMARKS).StateEntropyBonus(k=3)
+    trainer, buffer, _, index = make_setup()
+    collect(trainer, buffer, index, 0)
+    entropy = StateEntropyReward(buffer, until_frame=120, k=3)
+    entropy.register(trainer)
+    stored = buffer[:]["observation"]
+    for rows in (slice(0, 7), slice(20, 45)):
+        sample = buffer[rows]
+        torch.testing.assert_close(plain(sample["observation"], stored), entropy(sample.clone())["next", "reward"])
 
 
 @pytest.mark.parametrize(

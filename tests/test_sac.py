@@ -58,10 +58,12 @@ def test_td_target_bootstraps_on_truncation_not_on_termination():
     assert loss(batch)["loss_qvalue"].item() == pytest.approx(2 * (0.49 + 4.0) / 2, abs=1e-5)
 
 
-def test_lean_loss_gives_torchrls_sac_losses_and_gradients():
+@pytest.mark.parametrize("layer_norm", [False, True])
+def test_lean_loss_gives_torchrls_sac_losses_and_gradients(layer_norm):
     spec = Bounded(-1.0, 1.0, shape=(4,))
     torch.manual_seed(0)
-    actor, qvalue = make_sac_actor(39, spec, [32, 32]), make_sac_qvalue(39, 4, [32, 32])
+    actor, qvalue = make_sac_actor(39, spec, [32, 32]), make_sac_qvalue(39, 4, [32, 32], layer_norm=layer_norm)
+    assert sum(isinstance(layer, nn.LayerNorm) for layer in qvalue.module) == (2 if layer_norm else 0)
     lean = make_sac_loss(actor, qvalue, spec, gamma=0.99, alpha_init=0.1)
     reference = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=0.1,
                         target_entropy="auto", action_spec=spec)

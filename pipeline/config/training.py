@@ -258,6 +258,11 @@ class SACBufferConfig:
 
 
 @dataclass
+class SACModelConfig(ModelConfig):
+    critic_layer_norm: bool = MISSING
+
+
+@dataclass
 class SACLossConfig:
     gamma: float = MISSING
     alpha_init: float = MISSING
@@ -338,7 +343,7 @@ class TrainSACConfig(TrainingConfig):
     env: EnvConfig = field(default_factory=EnvConfig)
     collector: SACCollectorConfig = field(default_factory=SACCollectorConfig)
     buffer: SACBufferConfig = field(default_factory=SACBufferConfig)
-    model: ModelConfig = field(default_factory=ModelConfig)
+    model: SACModelConfig = field(default_factory=SACModelConfig)
     loss: SACLossConfig = field(default_factory=SACLossConfig)
     optim: SACOptimConfig = field(default_factory=SACOptimConfig)
     reward: SACRewardConfig = field(default_factory=SACRewardConfig)

@@ -139,10 +139,17 @@ def make_sac_actor(observation_dim: int, action_spec, hidden_sizes, activation: 
     )
 
 
-def make_sac_qvalue(observation_dim: int, action_dim: int, hidden_sizes, activation: str = "relu") -> ValueOperator:
-    """``Q(s, a)``: ``observation``, ``action`` -> ``state_action_value``; SACLoss makes its copies."""
+def make_sac_qvalue(observation_dim: int, action_dim: int, hidden_sizes, activation: str = "relu",
+                    layer_norm: bool = False) -> ValueOperator:
+    """``Q(s, a)``: ``observation``, ``action`` -> ``state_action_value``; SACLoss makes its copies.
+
+    ``layer_norm`` puts a LayerNorm without parameters after every hidden layer, before its activation
+    (as RLPD and BRO: it bounds the critic's features, so a jump in the targets cannot blow them up).
+    """
+    norm = dict(norm_class=nn.LayerNorm, norm_kwargs=[{"normalized_shape": width, "elementwise_affine": False}
+                                                      for width in hidden_sizes]) if layer_norm else {}
     net = MLP(in_features=observation_dim + action_dim, out_features=1, num_cells=list(hidden_sizes),
-              activation_class=ACTIVATIONS[activation])
+              activation_class=ACTIVATIONS[activation], **norm)
     return ValueOperator(net, in_keys=["observation", "action"], out_keys=["state_action_value"])
 
 
@@ -182,7 +189,8 @@ def make_sac_trainer(cfg) -> Trainer:
 
     # ---- models: tanh-Gaussian actor, two Q networks (SACLoss clones the second and the targets)
     actor = make_sac_actor(observation_dim, action_spec, cfg.model.hidden_sizes, cfg.model.activation)
-    qvalue = make_sac_qvalue(observation_dim, action_spec.shape[-1], cfg.model.hidden_sizes, cfg.model.activation)
+    qvalue = make_sac_qvalue(observation_dim, action_spec.shape[-1], cfg.model.hidden_sizes, cfg.model.activation,
+                             cfg.model.critic_layer_norm)
     actor, qvalue = actor.to(device), qvalue.to(device)
 
     # ---- collector: uniformly random actions for the first init_random_frames, then the sampled policy;
