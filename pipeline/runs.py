@@ -29,7 +29,7 @@ from pipeline.resources import check_memory
 
 __all__ = [
     "CHECKPOINTS", "RUN_CONFIG", "RESUMABLE_KEYS", "seed_process", "seeded_generator", "check_run_config", "open_run", "check_run_dir", "check_training_run",
-    "write_run_config", "train_in_run_dir", "refuse_unsafe_checkpoint", "resume", "SeededBatches", "checkpoint_frames", "logged_rows",
+    "write_run_config", "train_in_run_dir", "finished_run", "refuse_unsafe_checkpoint", "resume", "SeededBatches", "checkpoint_frames", "logged_rows",
 ]
 
 CHECKPOINTS, RUN_CONFIG = "checkpoints", "config.yaml"
@@ -37,6 +37,7 @@ RESUMABLE_KEYS = {"progress", "collector.total_frames", "collector.ray_address",
 ADDED_KEYS = {  # newer than some run dirs: what their runs had
     "collector.backend": "local", "collector.num_collectors": 1,
     "feedback.prior_fraction": 0.5, "feedback.num_prior_pairs": 0, "reward.preference.output": "tanh",
+    "model.critic_layer_norm": False,
 }
 
 
@@ -121,6 +122,19 @@ def train_in_run_dir(cfg, make_trainer) -> Trainer:
     with trainer.stop_on_signal():
         trainer.train()
     return trainer
+
+
+def finished_run(run_dir: Path) -> bool:
+    """Whether ``run_dir`` holds a config.yaml and a checkpoint at its ``collector.total_frames``.
+
+    Scripts that read a run rebuild its Trainer, and a rebuilt Trainer resumes: it drops the log rows after the
+    checkpoint it loads. That is nothing on a finished run and the loss of a running one's newest rows.
+    """
+    if not (run_dir / RUN_CONFIG).is_file():
+        return False
+    total = int(read_config_yaml(run_dir / RUN_CONFIG)["collector"]["total_frames"])
+    frames = [int(path.name.removeprefix("checkpoint-")) for path in (run_dir / CHECKPOINTS).glob("checkpoint-*")]
+    return bool(frames) and max(frames) >= total
 
 
 def _drop_rows_after(scalars: Path, frames: int) -> None:

@@ -32,6 +32,7 @@ from pipeline.experts import POLICY_LABELS
 from pipeline.io import read_config_yaml, write_csv_atomic
 from pipeline.rl.feedback import true_return_accuracy
 from pipeline.rl.sac import make_sac_trainer
+from pipeline.runs import finished_run
 
 
 def agent_episodes(stored, episode_steps: int, count: int, end_steps: int = 50) -> dict[str, torch.Tensor]:
@@ -72,19 +73,6 @@ def expert_comparison(reward, stored, task: str, expert_set: Path, episode_steps
             "expert_env_end": expert_env[:, -end_steps:].mean().item(), "agent_env_end": agent["env_end"].mean().item()}
 
 
-def finished(run_dir: Path) -> bool:
-    """Whether ``run_dir`` holds a config.yaml and a checkpoint at its ``collector.total_frames``.
-
-    Scoring rebuilds the run's Trainer, and a rebuilt Trainer resumes: it drops the log rows after the
-    checkpoint it loads. That is nothing on a finished run and the loss of a running one's newest rows.
-    """
-    if not (run_dir / "config.yaml").is_file():
-        return False
-    total = int(read_config_yaml(run_dir / "config.yaml")["collector"]["total_frames"])
-    frames = [int(path.name.removeprefix("checkpoint-")) for path in (run_dir / "checkpoints").glob("checkpoint-*")]
-    return bool(frames) and max(frames) >= total
-
-
 def score_run(run_dir: Path, pairs: int, seed: int, expert_set: Path | None = None) -> dict:
     """The run's method, budget, seed, frames and its final reward model's accuracy on ``pairs`` random pairs."""
     cfg = to_config("train", read_config_yaml(run_dir / "config.yaml"))
@@ -117,7 +105,7 @@ def main() -> None:
         parser.error(f"--pairs must be >= 1, got {args.pairs}")
     runs = []
     for path in sorted(Path(path) for path in glob.glob(args.runs_glob)):
-        if not finished(path):  # rebuilding a running run's Trainer would cut its logs back to its last checkpoint
+        if not finished_run(path):  # rebuilding a running run's Trainer would cut its logs back to its last checkpoint
             print(f"left out (no config.yaml or not finished): {path}")
             continue
         runs.append(path)

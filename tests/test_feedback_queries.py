@@ -10,6 +10,7 @@ from tensordict import TensorDict
 from pipeline.cli import check_command_line
 from pipeline.plot import Run
 from pipeline.rl.sac import make_sac_trainer, train_sac
+from pipeline.runs import finished_run
 from tests.scripts import load_script
 
 
@@ -136,11 +137,10 @@ def test_expert_comparison_ranks_the_sets_expert_episodes_against_the_agents(tmp
 
 
 def test_only_finished_runs_are_scored(tmp_path):
-    finished = load_script("feedback_reward_accuracy").finished
     run = tmp_path / "run"
-    assert not finished(run)
+    assert not finished_run(run)
     (run / "checkpoints" / "checkpoint-000000000100").mkdir(parents=True)
     (run / "config.yaml").write_text("collector:\n  total_frames: 200\n")
-    assert not finished(run)  # still running: rebuilding its Trainer would drop its rows after frame 100
+    assert not finished_run(run)  # still running: rebuilding its Trainer would drop its rows after frame 100
     (run / "checkpoints" / "checkpoint-000000000200").mkdir()
-    assert finished(run)
+    assert finished_run(run)

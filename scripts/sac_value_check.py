@@ -1,0 +1,102 @@
+"""Why a SAC run failed: did it never reach success (exploration), or did its critic not value it (learning)?
+
+Rebuilds each finished run from its ``config.yaml`` and last checkpoint (TorchRL's Trainer, resumed as a rerun
+would) and reads its replay buffer: how many stored transitions earned the task's success reward (``--success-reward``:
+Meta-World v3 pays 10 a step once solved), and when they were collected; then, over the newest ``--recent`` frames,
+the critic's ``Q(s, a)`` (the smaller of the two, as the TD target uses) against the discounted return the episode
+actually collected from that step on (Monte Carlo, cut at the episode's end, so late steps read low), by step of the
+episode. A critic far below the returns it has seen has not propagated the reward back to where the policy decides.
+One CSV row per run and step; the last line of stdout is one JSON object per run.
+
+    python scripts/sac_value_check.py 'runs/sac-gt/door-close-v3/*' --out runs/sac-gt/door-close-v3-values.csv
+"""
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+from pathlib import Path
+
+import torch
+
+from pipeline.config import to_config
+from pipeline.io import read_config_yaml, write_csv_atomic
+from pipeline.rl.sac import make_sac_trainer
+from pipeline.runs import finished_run
+
+STEPS = (0, 10, 25, 50, 100, 200, 300, 400)  # steps of the episode where Q and the return are compared
+
+
+def returns_to_go(reward: torch.Tensor, episode: torch.Tensor, gamma: float) -> torch.Tensor:
+    """``sum_k gamma^k r_{t+k}`` within each episode, for a flat buffer dump whose rows of one episode are in time order.
+
+    Examples:
+        >>> returns_to_go(torch.tensor([1.0, 1.0, 2.0, 4.0]), torch.tensor([0, 0, 1, 1]), 0.5)
+        tensor([1.5000, 1.0000, 4.0000, 4.0000], dtype=torch.float64)
+    """
+    out = torch.zeros_like(reward, dtype=torch.float64)
+    for index in episode.unique():
+        rows = (episode == index).nonzero().flatten()
+        discounts = gamma ** torch.arange(len(rows), dtype=torch.float64)
+        steps = reward[rows].double() * discounts
+        out[rows] = steps.flip(0).cumsum(0).flip(0) / discounts  # sum over k >= t of gamma^(k-t) r_k
+    return out
+
+
+def check_run(run_dir: Path, success_reward: float, recent: int, chunk: int) -> list[dict]:
+    """The run's success transitions per ``chunk`` frames, and ``Q`` against the collected return by episode step."""
+    cfg = to_config("train", read_config_yaml(run_dir / "config.yaml"))
+    cfg.progress = False
+    trainer = make_sac_trainer(cfg)
+    loss, stored = trainer.loss_module, trainer.replay_buffer[:]
+    trainer.collector.shutdown()
+    reward = stored["next", "env_reward" if "env_reward" in stored["next"].keys() else "reward"].flatten()
+    solved = reward >= success_reward
+    base = {"run": str(run_dir), "name": cfg.name, "seed": cfg.seed, "frames": trainer.collected_frames,
+            "success_transitions": int(solved.sum()),
+            "first_success_frame": int(solved.nonzero()[0]) if solved.any() else -1,
+            "success_per_chunk": " ".join(str(int(part.sum())) for part in solved.split(chunk)),
+            "alpha": float(loss._alpha)}
+    with torch.no_grad():
+        q = loss._critics(loss.qvalue_network_params, stored["observation"], stored["action"]).min(0).values.flatten()
+    collected = returns_to_go(reward, stored["episode"].flatten(), loss.value_estimator.gamma)
+    newest = torch.arange(len(reward)) >= len(reward) - recent
+    step = stored["step_count"].flatten()
+    rows = []
+    for t in STEPS:
+        at = newest & (step == t)
+        if at.any():
+            rows.append(base | {"step": t, "q": q[at].mean().item(), "return_to_go": collected[at].mean().item()})
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs_glob")
+    parser.add_argument("--out", type=Path, required=True, help="the CSV written")
+    parser.add_argument("--success-reward", type=float, default=10.0, help="the env reward a step of a solved task earns")
+    parser.add_argument("--recent", type=int, default=6000, help="newest frames whose Q is compared")
+    parser.add_argument("--chunk", type=int, default=2000, help="frames per count of success transitions")
+    args = parser.parse_args()
+    for name in ("recent", "chunk"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    runs = [path for path in sorted(Path(path) for path in glob.glob(args.runs_glob)) if finished_run(path)]
+    if not runs:
+        parser.error(f"no finished run dir (a config.yaml and a checkpoint at collector.total_frames) matches {args.runs_glob!r}")
+    torch.set_num_threads(1)
+    rows = [row for run in runs for row in check_run(run, args.success_reward, args.recent, args.chunk)]
+    write_csv_atomic(args.out, rows)
+    summary = {}
+    for row in rows:
+        entry = summary.setdefault(f"{row['name']} seed {row['seed']}", {
+            "success_transitions": row["success_transitions"], "first_success_frame": row["first_success_frame"],
+            "success_per_chunk": row["success_per_chunk"], "q_over_return": {}})
+        entry["q_over_return"][row["step"]] = f"{row['q']:.0f}/{row['return_to_go']:.0f}"
+    for key, entry in summary.items():
+        print(key, entry)
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
