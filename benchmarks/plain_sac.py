@@ -222,6 +222,7 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-episodes", type=int, default=4)                       # eval.num_episodes
     parser.add_argument("--checkpoint-every", type=int, default=10_000)               # checkpoint.every_frames
     parser.add_argument("--run-dir", type=Path, required=True)
+    parser.add_argument("--name", help="the run's name in its config.yaml (rewardpipe plot's group); default: from the options")
     return parser
 
 
@@ -237,8 +238,8 @@ def train(args: argparse.Namespace) -> dict:
     np.random.seed(args.seed)
     torch.set_num_threads(1)
     args.run_dir.mkdir(parents=True, exist_ok=True)
-    name = "plain-sac" + ("" if args.alpha_loss == "cleanrl" else "-log-alpha") + ("-ln" if args.critic_layer_norm else "") \
-        + ("-unsup" if args.unsupervised_frames else "")
+    name = args.name or "plain-sac" + ("" if args.alpha_loss == "cleanrl" else "-log-alpha") \
+        + ("-ln" if args.critic_layer_norm else "") + ("-unsup" if args.unsupervised_frames else "")
     config = {"name": name, "seed": args.seed, "env": {"task": args.task}} | {
         key: (str(value) if isinstance(value, Path) else value) for key, value in vars(args).items()}
     checkpoint = args.run_dir / CHECKPOINT
