@@ -73,7 +73,8 @@ class PlainSAC:
     """The networks, their three Adam optimisers and CleanRL's update, on plain tensors."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], lr: float, alpha_init: float, gamma: float, tau: float,
-                 alpha_loss: str = "cleanrl", update_order: str = "sequential", critic_layer_norm: bool = False):
+                 alpha_loss: str = "cleanrl", update_order: str = "sequential", critic_layer_norm: bool = False,
+                 alpha_lr: float | None = None):
         self.actor = Actor(obs_dim, act_dim, hidden)
         self.q1, self.q2, self.q1_target, self.q2_target = (
             mlp([obs_dim + act_dim, *hidden, 1], critic_layer_norm) for _ in range(4))
@@ -84,7 +85,7 @@ class PlainSAC:
         self.update_order = update_order
         self.q_optim = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=lr)
         self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=lr)
-        self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=lr)
+        self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=lr if alpha_lr is None else alpha_lr)
 
     def modules(self) -> dict:
         """What a checkpoint holds of the learner: networks, targets, temperature and optimisers."""
@@ -212,6 +213,7 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--gamma", type=float, default=0.99)                          # loss.gamma
     parser.add_argument("--alpha-init", type=float, default=0.1)                      # loss.alpha_init
     parser.add_argument("--lr", type=float, default=3e-4)                             # optim.lr
+    parser.add_argument("--alpha-lr", type=float)                                    # optim.alpha_lr (default: --lr)
     parser.add_argument("--tau", type=float, default=0.005)                           # optim.tau
     parser.add_argument("--utd-ratio", type=float, default=0.5)                       # optim.utd_ratio
     parser.add_argument("--alpha-loss", choices=("cleanrl", "log_alpha"), default="cleanrl")  # (TorchRL: log_alpha)
@@ -259,7 +261,7 @@ def train(args: argparse.Namespace) -> dict:
         env.reset(seed=args.seed + EVAL_SEED_OFFSET + i)
     obs_dim, act_dim = envs[0].observation_space.shape[0], envs[0].action_space.shape[0]
     sac = PlainSAC(obs_dim, act_dim, args.hidden, args.lr, args.alpha_init, args.gamma, args.tau, args.alpha_loss,
-                   args.update_order, args.critic_layer_norm)
+                   args.update_order, args.critic_layer_norm, args.alpha_lr)
     bonus = StateEntropyBonus(args.entropy_k)  # in place of the reward until init_random_frames + unsupervised_frames
     buffer = {name: torch.zeros(args.buffer_size, size) for name, size in
               (("obs", obs_dim), ("action", act_dim), ("reward", 1), ("next_obs", obs_dim))}

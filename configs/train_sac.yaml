@@ -44,6 +44,8 @@ loss:
 
 optim:
   lr: 3.0e-4              # Adam learning rate of actor, critics and temperature (one Adam over all)
+  alpha_lr: null          # the temperature's own learning rate (null: lr). Adam moves log(alpha) by at most ~lr per
+                          # update, so at 3e-4 the temperature cannot follow the entropy crash after the random frames
   tau: 0.005              # Polyak rate of the target critics, after every update
   utd_ratio: 0.5          # updates per collected frame (PEBBLE: 1); updates per batch = utd_ratio * frames_per_batch;
                           # 0.5: door-close-v3 closed by 30k frames in 3 of 6 seeds at ~100 frames/s on one CPU core;

@@ -148,6 +148,17 @@ def test_resume_restores_the_replay_buffer_networks_and_frame_count(short_run, t
     assert [frames for frames, _ in read_csv(run_dir, "train/loss_qvalue")] == [100, 200, 300]
 
 
+def test_alpha_lr_steps_the_temperature_alone_at_its_own_rate(tmp_path):
+    one = make_sac_trainer(small_config(tmp_path / "one", "collector.total_frames=100"))
+    two = make_sac_trainer(small_config(tmp_path / "two", "collector.total_frames=100", "optim.alpha_lr=0.01"))
+    assert len(one.optimizer.param_groups) == 1  # a run without it keeps the optimiser its checkpoints hold
+    rest, alpha = two.optimizer.param_groups
+    assert alpha["params"] == [two.loss_module.log_alpha] and alpha["lr"] == 0.01 and rest["lr"] == 3e-4
+    assert sum(p.numel() for p in rest["params"]) + 1 == sum(p.numel() for p in two.loss_module.parameters())
+    for trainer in (one, two):
+        trainer.collector.shutdown()
+
+
 # ---------------------------------------------------------------- choosing the learner, config errors
 def test_ppo_stays_the_default_and_sac_is_chosen_by_learner_or_experiment():
     (ppo,) = check_command_line("train", [])
@@ -171,6 +182,7 @@ def narrow_reward_model(tmp_path_factory) -> Path:
     [
         (["learner=sac", "optim.clip_epsilon=0.1"], "unknown config key 'optim.clip_epsilon'"),
         (["learner=sac", "optim.tau=0"], "optim.tau must be in (0, 1], got 0.0"),
+        (["learner=sac", "optim.alpha_lr=0"], "optim.alpha_lr must be > 0, got 0.0"),
         (["learner=sac", "collector.frames_per_batch=201"], "must be a positive multiple of env.num_envs=4"),
         (["learner=sac", "reward.kind=subgoal"], "reward.kind must be one of env, preference, got 'subgoal'"),
         (["learner=sac", "reward.kind=preference"], "needs reward.preference.path (a saved reward ensemble) or feedback.budget > 0"),

@@ -272,6 +272,7 @@ class SACLossConfig:
 @dataclass
 class SACOptimConfig:
     lr: float = MISSING
+    alpha_lr: Optional[float] = None
     tau: float = MISSING
     utd_ratio: float = MISSING
     max_grad_norm: Optional[float] = None
@@ -378,6 +379,8 @@ class TrainSACConfig(TrainingConfig):
             positive(name, value)
         if self.optim_steps_per_batch < 1:
             raise ValueError(f"optim.utd_ratio={self.optim.utd_ratio} gives no update per batch of {frames} frames")
+        if self.optim.alpha_lr is not None:
+            positive("optim.alpha_lr", self.optim.alpha_lr)
         if self.optim.max_grad_norm is not None and not self.optim.max_grad_norm > 0:
             raise ValueError(f"optim.max_grad_norm must be null or > 0, got {self.optim.max_grad_norm}")
         if self.eval.video:

@@ -212,7 +212,11 @@ def make_sac_trainer(cfg) -> Trainer:
 
     # ---- optimiser: one Adam over actor, critics and log_alpha (see the module docstring); fused,
     # as PPO's: one kernel for all the tensors (saves ~2 ms per update on CPU, measured with cProfile)
-    optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr, fused=True)
+    # optim.alpha_lr gives log_alpha its own step size (a second parameter group)
+    alpha_lr = cfg.optim.alpha_lr
+    groups = [{"params": [p for p in loss.parameters() if p is not loss.log_alpha]}, {"params": [loss.log_alpha], "lr": alpha_lr}] \
+        if alpha_lr is not None else loss.parameters()
+    optimizer = torch.optim.Adam(groups, lr=cfg.optim.lr, fused=True)
 
     # ---- logger: the same metric names as PPO (train/*, eval/*, time/*), so `rewardpipe plot` reads both
     logger = make_logger(cfg.logger.backend, run_dir, cfg.logger.video_format)
