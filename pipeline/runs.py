@@ -29,7 +29,7 @@ from pipeline.resources import check_memory
 
 __all__ = [
     "CHECKPOINTS", "RUN_CONFIG", "RESUMABLE_KEYS", "seed_process", "seeded_generator", "check_run_config", "open_run", "check_run_dir", "check_training_run",
-    "write_run_config", "train_in_run_dir", "finished_run", "refuse_unsafe_checkpoint", "resume", "SeededBatches", "checkpoint_frames", "logged_rows",
+    "write_run_config", "train_in_run_dir", "finished_run", "load_run_config", "refuse_unsafe_checkpoint", "resume", "SeededBatches", "checkpoint_frames", "logged_rows",
 ]
 
 CHECKPOINTS, RUN_CONFIG = "checkpoints", "config.yaml"
@@ -125,16 +125,34 @@ def train_in_run_dir(cfg, make_trainer) -> Trainer:
 
 
 def finished_run(run_dir: Path) -> bool:
-    """Whether ``run_dir`` holds a config.yaml and a checkpoint at its ``collector.total_frames``.
+    """Whether ``run_dir`` holds a training run's config.yaml and a checkpoint at its ``collector.total_frames``.
 
     Scripts that read a run rebuild its Trainer, and a rebuilt Trainer resumes: it drops the log rows after the
-    checkpoint it loads. That is nothing on a finished run and the loss of a running one's newest rows.
+    checkpoint it loads. That is nothing on a finished run and the loss of a running one's newest rows. A folder
+    of another program (``benchmarks/plain_sac.py`` writes a config.yaml of its own) is no finished run either.
     """
     if not (run_dir / RUN_CONFIG).is_file():
         return False
-    total = int(read_config_yaml(run_dir / RUN_CONFIG)["collector"]["total_frames"])
+    total = read_config_yaml(run_dir / RUN_CONFIG).get("collector", {}).get("total_frames")
+    if total is None:
+        return False
     frames = [int(path.name.removeprefix("checkpoint-")) for path in (run_dir / CHECKPOINTS).glob("checkpoint-*")]
-    return bool(frames) and max(frames) >= total
+    return bool(frames) and max(frames) >= int(total)
+
+
+def load_run_config(run_dir: Path, command: str = "train"):
+    """The checked config of the run in ``run_dir``, a run older than some keys included: each key of
+    :data:`ADDED_KEYS` that its schema has and its config.yaml lacks reads as what its runs had."""
+    from pipeline.config import schema_of, to_config
+
+    saved = read_config_yaml(run_dir / RUN_CONFIG)
+    schema = OmegaConf.structured(schema_of(command, saved))
+    for key, value in ADDED_KEYS.items():
+        section, name = key.rsplit(".", 1)
+        in_schema = name in OmegaConf.select(schema, section).keys()  # keys() lists the schema's MISSING ones too
+        if in_schema and name not in (OmegaConf.select(saved, section) or {}):
+            OmegaConf.update(saved, key, value, force_add=True)
+    return to_config(command, saved)
 
 
 def _drop_rows_after(scalars: Path, frames: int) -> None:

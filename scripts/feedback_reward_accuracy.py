@@ -26,13 +26,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.config import to_config
 from pipeline.data.preference_sets import load_task_episodes
 from pipeline.experts import POLICY_LABELS
-from pipeline.io import read_config_yaml, write_csv_atomic
+from pipeline.io import write_csv_atomic
 from pipeline.rl.feedback import true_return_accuracy
 from pipeline.rl.sac import make_sac_trainer
-from pipeline.runs import finished_run
+from pipeline.runs import finished_run, load_run_config
 
 
 def agent_episodes(stored, episode_steps: int, count: int, end_steps: int = 50) -> dict[str, torch.Tensor]:
@@ -75,7 +74,7 @@ def expert_comparison(reward, stored, task: str, expert_set: Path, episode_steps
 
 def score_run(run_dir: Path, pairs: int, seed: int, expert_set: Path | None = None) -> dict:
     """The run's method, budget, seed, frames and its final reward model's accuracy on ``pairs`` random pairs."""
-    cfg = to_config("train", read_config_yaml(run_dir / "config.yaml"))
+    cfg = load_run_config(run_dir)
     cfg.progress = False
     trainer = make_sac_trainer(cfg)
     hook = trainer.checkpoint.components["trainer_module.feedback"]  # the FeedbackHook, as resumed

@@ -19,10 +19,9 @@ from pathlib import Path
 
 import torch
 
-from pipeline.config import to_config
-from pipeline.io import read_config_yaml, write_csv_atomic
+from pipeline.io import write_csv_atomic
 from pipeline.rl.sac import make_sac_trainer
-from pipeline.runs import finished_run
+from pipeline.runs import finished_run, load_run_config
 
 STEPS = (0, 10, 25, 50, 100, 200, 300, 400)  # steps of the episode where Q and the return are compared
 
@@ -45,7 +44,7 @@ def returns_to_go(reward: torch.Tensor, episode: torch.Tensor, gamma: float) -> 
 
 def check_run(run_dir: Path, success_reward: float, recent: int, chunk: int) -> list[dict]:
     """The run's success transitions per ``chunk`` frames, and ``Q`` against the collected return by episode step."""
-    cfg = to_config("train", read_config_yaml(run_dir / "config.yaml"))
+    cfg = load_run_config(run_dir)
     cfg.progress = False
     trainer = make_sac_trainer(cfg)
     loss, stored = trainer.loss_module, trainer.replay_buffer[:]

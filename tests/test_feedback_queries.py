@@ -144,3 +144,5 @@ def test_only_finished_runs_are_scored(tmp_path):
     assert not finished_run(run)  # still running: rebuilding its Trainer would drop its rows after frame 100
     (run / "checkpoints" / "checkpoint-000000000200").mkdir()
     assert finished_run(run)
+    (run / "config.yaml").write_text("name: plain-sac\ntotal_frames: 200\n")  # benchmarks/plain_sac.py's folder
+    assert not finished_run(run)
