@@ -149,7 +149,8 @@ def load_run_config(run_dir: Path, command: str = "train"):
     schema = OmegaConf.structured(schema_of(command, saved))
     for key, value in ADDED_KEYS.items():
         section, name = key.rsplit(".", 1)
-        in_schema = name in OmegaConf.select(schema, section).keys()  # keys() lists the schema's MISSING ones too
+        node = OmegaConf.select(schema, section)
+        in_schema = node is not None and name in node.keys()  # keys() lists the schema's MISSING ones too
         if in_schema and name not in (OmegaConf.select(saved, section) or {}):
             OmegaConf.update(saved, key, value, force_add=True)
     return to_config(command, saved)

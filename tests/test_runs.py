@@ -1,0 +1,31 @@
+"""pipeline.runs: reading back the config of a run older than some keys."""
+from pathlib import Path
+
+import yaml
+
+from pipeline.cli import check_command_line
+from pipeline.runs import RUN_CONFIG, load_run_config, write_run_config
+
+
+def older_run(run_dir: Path, overrides: list[str], drop: list[str]) -> Path:
+    """A run dir whose config.yaml is today's for ``overrides`` without the keys ``drop`` (section.name)."""
+    (cfg,) = check_command_line("train", overrides)
+    write_run_config(cfg, run_dir.mkdir(parents=True) or run_dir)
+    saved = yaml.safe_load((run_dir / RUN_CONFIG).read_text())
+    for key in drop:
+        section, name = key.split(".")
+        del saved[section][name]
+    (run_dir / RUN_CONFIG).write_text(yaml.safe_dump(saved))
+    return run_dir
+
+
+def test_a_run_older_than_a_key_reads_it_as_its_runs_had(tmp_path):
+    run = older_run(tmp_path / "sac", ["learner=sac", "optim.tau=0.05"], ["model.critic_layer_norm", "feedback.num_prior_pairs"])
+    cfg = load_run_config(run)
+    assert cfg.model.critic_layer_norm is False and cfg.feedback.num_prior_pairs == 0 and cfg.optim.tau == 0.05
+
+
+def test_keys_another_schema_lacks_are_not_added(tmp_path):
+    run = older_run(tmp_path / "ppo", ["collector.total_frames=4096"], [])
+    cfg = load_run_config(run)  # PPO's model section has no critic_layer_norm, and stays without it
+    assert not hasattr(cfg.model, "critic_layer_norm") and cfg.collector.total_frames == 4096
