@@ -46,7 +46,10 @@ optim:
   lr: 3.0e-4              # Adam learning rate of actor, critics and temperature (one Adam over all)
   alpha_lr: null          # the temperature's own learning rate (null: lr). Adam moves log(alpha) by at most ~lr per
                           # update, so at 3e-4 the temperature cannot follow the entropy crash after the random frames
-  tau: 0.005              # Polyak rate of the target critics, after every update
+  tau: 0.005              # Polyak rate of the target critics, after every update (PEBBLE, CleanRL). At 0.005 the targets
+                          # trail by ~200 updates and a 30k-frame run backs its TD target up only ~70 times: Q at an
+                          # episode's start reads 1% of what it returns (scripts/sac_value_check.py); 0.05 tracks it
+                          # (420 vs 503) but closed door-close-v3 no more often (0.65 against 0.62 over 6 seeds; README)
   utd_ratio: 0.5          # updates per collected frame (PEBBLE: 1); updates per batch = utd_ratio * frames_per_batch;
                           # 0.5: door-close-v3 closed by 30k frames in 3 of 6 seeds at ~100 frames/s on one CPU core;
                           # 1.0 was no better there (2 of 5, twice the CPU; README)
