@@ -17,7 +17,8 @@ Where it departs from PEBBLE, and why:
   state's value, the last step of an episode included.
 - One Adam over actor, critics and ``log_alpha``, stepped on the summed losses: the loss
   (:class:`~pipeline.rl.sac_loss.LeanSACLoss`, SACLoss's math on plain tensors) detaches what each loss must not move (critics in the actor loss, the policy in the
-  temperature loss), so this is the same update as three optimisers at one learning rate.
+  temperature loss), so this is the same update as three optimisers at one learning rate
+  (``optim.alpha_lr`` gives ``log_alpha`` a parameter group of its own step size).
 
 The reward is the env's (``reward.kind: env``) or a learned one (``preference``:
 :class:`~transforms.PreferenceReward` over a saved :class:`~pipeline.rewards.RewardEnsemble`),
