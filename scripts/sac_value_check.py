@@ -42,18 +42,27 @@ def returns_to_go(reward: torch.Tensor, episode: torch.Tensor, gamma: float) -> 
     return out
 
 
+def time_order(stored, collected_frames: int):
+    """A buffer dump in the order it was written, and the frame its first row holds: a full ring holds the newest
+    ``len(stored)`` frames with the oldest at the write position (every collected frame is stored once)."""
+    oldest = collected_frames - len(stored)
+    return (stored[torch.arange(len(stored)).roll(-(collected_frames % len(stored)))] if oldest else stored), oldest
+
+
 def check_run(run_dir: Path, success_reward: float, recent: int, chunk: int) -> list[dict]:
-    """The run's success transitions per ``chunk`` frames, and ``Q`` against the collected return by episode step."""
+    """The run's success transitions per ``chunk`` frames of its buffer (from the oldest stored frame on), and ``Q``
+    against the collected return by episode step."""
     cfg = load_run_config(run_dir)
     cfg.progress = False
     trainer = make_sac_trainer(cfg)
     loss, stored = trainer.loss_module, trainer.replay_buffer[:]
     trainer.collector.shutdown()
+    stored, oldest = time_order(stored, trainer.collected_frames)
     reward = stored["next", "env_reward" if "env_reward" in stored["next"].keys() else "reward"].flatten()
     solved = reward >= success_reward
     base = {"run": str(run_dir), "name": cfg.name, "seed": cfg.seed, "frames": trainer.collected_frames,
             "success_transitions": int(solved.sum()),
-            "first_success_frame": int(solved.nonzero()[0]) if solved.any() else -1,
+            "first_success_frame": oldest + int(solved.nonzero()[0]) if solved.any() else -1,
             "success_per_chunk": " ".join(str(int(part.sum())) for part in solved.split(chunk)),
             "alpha": float(loss._alpha)}
     with torch.no_grad():

@@ -1,5 +1,6 @@
 """scripts/sac_value_check.py: the returns a critic is compared with."""
 import torch
+from tensordict import TensorDict
 
 from tests.scripts import load_script
 
@@ -10,3 +11,12 @@ def test_returns_to_go_are_discounted_within_each_episode_whatever_the_row_order
     reward, episode = torch.tensor([1.0, 10.0, 2.0, 20.0, 4.0]), torch.tensor([0, 1, 0, 1, 0])
     expected = torch.tensor([1 + 0.5 * 2 + 0.25 * 4, 10 + 0.5 * 20, 2 + 0.5 * 4, 20.0, 4.0], dtype=torch.float64)
     torch.testing.assert_close(returns_to_go(reward, episode, 0.5), expected)
+
+
+def test_a_full_ring_buffer_is_read_oldest_frame_first():
+    time_order = load_script("sac_value_check").time_order
+    ring = TensorDict(frame=torch.tensor([5, 6, 2, 3, 4]), batch_size=[5])  # 7 frames written into 5 rows
+    ordered, oldest = time_order(ring, collected_frames=7)
+    assert ordered["frame"].tolist() == [2, 3, 4, 5, 6] and oldest == 2
+    unwrapped, oldest = time_order(ring[:3], collected_frames=3)
+    assert unwrapped["frame"].tolist() == [5, 6, 2] and oldest == 0
