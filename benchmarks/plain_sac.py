@@ -74,7 +74,7 @@ class PlainSAC:
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], lr: float, alpha_init: float, gamma: float, tau: float,
                  alpha_loss: str = "cleanrl", update_order: str = "sequential", critic_layer_norm: bool = False,
-                 alpha_lr: float | None = None):
+                 alpha_lr: float | None = None, max_reward: float | None = None):
         self.actor = Actor(obs_dim, act_dim, hidden)
         self.q1, self.q2, self.q1_target, self.q2_target = (
             mlp([obs_dim + act_dim, *hidden, 1], critic_layer_norm) for _ in range(4))
@@ -83,6 +83,7 @@ class PlainSAC:
         self.log_alpha = torch.tensor([np.log(alpha_init)], dtype=torch.float32, requires_grad=True)
         self.target_entropy, self.gamma, self.tau, self.alpha_loss = -float(act_dim), gamma, tau, alpha_loss
         self.update_order = update_order
+        self.value_max = None if max_reward is None else max_reward / (1 - gamma)  # rewardpipe's loss.max_reward cap
         self.q_optim = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=lr)
         self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=lr)
         self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=lr if alpha_lr is None else alpha_lr)
@@ -107,7 +108,9 @@ class PlainSAC:
         with torch.no_grad():
             a2, logp2 = self.actor(o2)
             oa2 = torch.cat([o2, a2], -1)
-            target = r + self.gamma * (torch.min(self.q1_target(oa2), self.q2_target(oa2)) - alpha * logp2)
+            next_q = torch.min(self.q1_target(oa2), self.q2_target(oa2))
+            next_q = next_q if self.value_max is None else next_q.clamp(max=self.value_max)
+            target = r + self.gamma * (next_q - alpha * logp2)
         oa = torch.cat([o, a], -1)
         q_loss = (self.q1(oa) - target).pow(2).mean() + (self.q2(oa) - target).pow(2).mean()
         if self.update_order == "joint":  # rewardpipe's: the actor moves against the critics as they were before this update
@@ -212,6 +215,7 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--critic-layer-norm", action="store_true")                  # model.critic_layer_norm
     parser.add_argument("--gamma", type=float, default=0.99)                          # loss.gamma
     parser.add_argument("--alpha-init", type=float, default=0.1)                      # loss.alpha_init
+    parser.add_argument("--max-reward", type=float)                                  # loss.max_reward (default: no cap)
     parser.add_argument("--lr", type=float, default=3e-4)                             # optim.lr
     parser.add_argument("--alpha-lr", type=float)                                    # optim.alpha_lr (default: --lr)
     parser.add_argument("--tau", type=float, default=0.005)                           # optim.tau
@@ -241,7 +245,8 @@ def train(args: argparse.Namespace) -> dict:
     torch.set_num_threads(1)
     args.run_dir.mkdir(parents=True, exist_ok=True)
     name = args.name or "plain-sac" + ("" if args.alpha_loss == "cleanrl" else "-log-alpha") \
-        + ("-ln" if args.critic_layer_norm else "") + ("-unsup" if args.unsupervised_frames else "")
+        + ("-ln" if args.critic_layer_norm else "") + ("-unsup" if args.unsupervised_frames else "") \
+        + ("" if args.max_reward is None else "-vmax")
     config = {"name": name, "seed": args.seed, "env": {"task": args.task}} | {
         key: (str(value) if isinstance(value, Path) else value) for key, value in vars(args).items()}
     checkpoint = args.run_dir / CHECKPOINT
@@ -261,7 +266,7 @@ def train(args: argparse.Namespace) -> dict:
         env.reset(seed=args.seed + EVAL_SEED_OFFSET + i)
     obs_dim, act_dim = envs[0].observation_space.shape[0], envs[0].action_space.shape[0]
     sac = PlainSAC(obs_dim, act_dim, args.hidden, args.lr, args.alpha_init, args.gamma, args.tau, args.alpha_loss,
-                   args.update_order, args.critic_layer_norm, args.alpha_lr)
+                   args.update_order, args.critic_layer_norm, args.alpha_lr, args.max_reward)
     bonus = StateEntropyBonus(args.entropy_k)  # in place of the reward until init_random_frames + unsupervised_frames
     buffer = {name: torch.zeros(args.buffer_size, size) for name, size in
               (("obs", obs_dim), ("action", act_dim), ("reward", 1), ("next_obs", obs_dim))}

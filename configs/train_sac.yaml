@@ -41,6 +41,9 @@ loss:
   gamma: 0.99             # discount
   alpha_init: 0.1         # initial entropy temperature (PEBBLE: init_temperature 0.1)
   target_entropy: null    # entropy target of the temperature; null: -action_dim (-4)
+  max_reward: null        # the task's largest reward a step (Meta-World v3: 10): the target critics' Q(s', a') is
+                          # capped at max_reward / (1 - gamma), the most a state can return (null: no cap, SACLoss's
+                          # target). Failing door-close-v3 seeds' critics grew to 1.2-1.75x that (README)
 
 optim:
   lr: 3.0e-4              # Adam learning rate of actor, critics and temperature (one Adam over all)

@@ -6,8 +6,9 @@ Meta-World v3 pays 10 a step once solved), and when they were collected; then, o
 the critic's ``Q(s, a)`` (the smaller of the two, as the TD target uses) against the discounted return the episode
 actually collected from that step on (Monte Carlo, cut at the episode's end, so late steps read low), by step of the
 episode. A critic far below the returns it has seen has not propagated the reward back to where the policy decides.
-It also reads ``Q`` on the stored success steps against the most a success can return, ``success_reward / (1 - gamma)``
-(less the entropy term): a critic above it overvalues a success its policy no longer reaches.
+It also reads ``Q`` on the stored success steps, and its largest value over the buffer, against the most any step can
+return, ``success_reward / (1 - gamma)`` (the env's largest reward forever, less the entropy term): a critic above it
+has diverged upwards, and an actor that follows it chases the error.
 One CSV row per run and step; the last line of stdout is one JSON object per run.
 
     python scripts/sac_value_check.py 'runs/sac-gt/door-close-v3/*' --out runs/sac-gt/door-close-v3-values.csv
@@ -70,7 +71,7 @@ def check_run(run_dir: Path, success_reward: float, recent: int, chunk: int) -> 
     with torch.no_grad():
         q = loss._critics(loss.qvalue_network_params, stored["observation"], stored["action"]).min(0).values.flatten()
     gamma = loss.value_estimator.gamma
-    base |= {"q_success": q[solved].mean().item() if solved.any() else float("nan"),
+    base |= {"q_success": q[solved].mean().item() if solved.any() else float("nan"), "q_max": q.max().item(),
              "q_ceiling": success_reward / (1 - gamma)}
     collected = returns_to_go(reward, stored["episode"].flatten(), gamma)
     newest = torch.arange(len(reward)) >= len(reward) - recent
@@ -105,7 +106,8 @@ def main() -> None:
         entry = summary.setdefault(f"{row['name']} seed {row['seed']}", {
             "success_transitions": row["success_transitions"], "first_success_frame": row["first_success_frame"],
             "success_per_chunk": row["success_per_chunk"],
-            "q_success_over_ceiling": f"{row['q_success']:.0f}/{row['q_ceiling']:.0f}", "q_over_return": {}})
+            "q_success_max_ceiling": f"{row['q_success']:.0f}/{row['q_max']:.0f}/{row['q_ceiling']:.0f}",
+            "q_over_return": {}})
         entry["q_over_return"][row["step"]] = f"{row['q']:.0f}/{row['return_to_go']:.0f}"
     for key, entry in summary.items():
         print(key, entry)

@@ -36,12 +36,14 @@ def read_csv(run_dir: Path, metric: str) -> list[tuple[int, float]]:
 
 
 # ---------------------------------------------------------------- the loss
-def test_td_target_bootstraps_on_truncation_not_on_termination():
+@pytest.mark.parametrize("max_reward, bootstrapped", [(None, 3.0), (0.2, 2.0), (1.0, 3.0)])
+def test_td_target_bootstraps_on_truncation_not_on_termination(max_reward, bootstrapped):
     spec = Bounded(-1.0, 1.0, shape=(4,))
     actor = make_sac_actor(3, spec, [8])
     qvalue = make_sac_qvalue(3, 4, [8])
-    # alpha ~ 0: V(s') = min_i Q_i(s', a') = 3 whatever a', with both critics and their targets constant 3
-    loss = make_sac_loss(actor, qvalue, spec, gamma=0.9, alpha_init=1e-9, fixed_alpha=True)
+    # alpha ~ 0: V(s') = min_i Q_i(s', a') = 3 whatever a', with both critics and their targets constant 3,
+    # capped at max_reward / (1 - gamma) when max_reward is set (0.2 -> 2; 1.0 -> 10, above 3: no effect)
+    loss = make_sac_loss(actor, qvalue, spec, gamma=0.9, alpha_init=1e-9, fixed_alpha=True, max_reward=max_reward)
     for params in (loss.qvalue_network_params, loss.target_qvalue_network_params):
         params["module", "2", "weight"].data.zero_()  # the output layer of the 8-unit MLP
         params["module", "2", "bias"].data.fill_(3.0)
@@ -54,8 +56,10 @@ def test_td_target_bootstraps_on_truncation_not_on_termination():
         ),
         batch_size=[2],
     )
-    # truncated: target 1 + 0.9 * 3 = 3.7, error 0.49; terminated: target 1, error 4; two critics, batch mean
-    assert loss(batch)["loss_qvalue"].item() == pytest.approx(2 * (0.49 + 4.0) / 2, abs=1e-5)
+    # truncated: target 1 + 0.9 * 3 = 3.7, error 0.49 (capped: 1 + 0.9 * 2 = 2.8, error 0.04); terminated: target 1,
+    # error 4; two critics, batch mean
+    truncated_error = (3.0 - (1.0 + 0.9 * bootstrapped)) ** 2
+    assert loss(batch)["loss_qvalue"].item() == pytest.approx(2 * (truncated_error + 4.0) / 2, abs=1e-5)
 
 
 @pytest.mark.parametrize("layer_norm", [False, True])

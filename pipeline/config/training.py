@@ -267,6 +267,7 @@ class SACLossConfig:
     gamma: float = MISSING
     alpha_init: float = MISSING
     target_entropy: Optional[float] = None
+    max_reward: Optional[float] = None
 
 
 @dataclass

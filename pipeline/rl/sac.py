@@ -162,17 +162,21 @@ def make_sac_loss(
     alpha_init: float,
     target_entropy: float | None = None,
     fixed_alpha: bool = False,
+    max_reward: float | None = None,
 ) -> LeanSACLoss:
     """Clipped double-Q SAC (two critics, target copies) with a TD(0) target that bootstraps unless ``terminated``.
 
     ``target_entropy=None`` is ``-action_dim``. The squared TD error is summed over the two
-    critics and averaged over the minibatch (TorchRL's ``l2``).
+    critics and averaged over the minibatch (TorchRL's ``l2``). ``max_reward`` (the task's
+    largest reward a step) caps the target critics' ``Q(s', a')`` at ``max_reward / (1 - gamma)``,
+    the most any state can return; ``None``: no cap (SACLoss's target).
     """
     loss = LeanSACLoss(
         actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=alpha_init, fixed_alpha=fixed_alpha,
         target_entropy="auto" if target_entropy is None else target_entropy, action_spec=action_spec,
     )
     loss.make_value_estimator(gamma=gamma)  # TD(0): r + gamma * (1 - terminated) * V(s')
+    loss.value_max = None if max_reward is None else max_reward / (1 - gamma)
     return loss
 
 
@@ -208,7 +212,8 @@ def make_sac_trainer(cfg) -> Trainer:
 
     # ---- loss: clipped double-Q SAC with a learned temperature; the TD(0) target bootstraps
     # unless ``terminated`` (Meta-World only truncates)
-    loss = make_sac_loss(actor, qvalue, action_spec, cfg.loss.gamma, cfg.loss.alpha_init, cfg.loss.target_entropy).to(device)
+    loss = make_sac_loss(actor, qvalue, action_spec, cfg.loss.gamma, cfg.loss.alpha_init, cfg.loss.target_entropy,
+                         max_reward=cfg.loss.max_reward).to(device)
     target_updater = SoftUpdate(loss, tau=cfg.optim.tau)
 
     # ---- optimiser: one Adam over actor, critics and log_alpha (see the module docstring); fused,

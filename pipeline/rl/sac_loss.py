@@ -12,7 +12,9 @@ layer on their stacked parameters, and the actor is called once per state batch.
 The math is SAC v2 as SACLoss computes it (clipped double Q, TD(0) target that bootstraps
 unless ``terminated``, squared TD errors summed over the critics and averaged over the
 batch, a learned temperature); for the same seed it draws the same noise in the same
-order, so its losses equal SACLoss's (tests/test_sac.py).
+order, so its losses equal SACLoss's (tests/test_sac.py). One addition, off by default:
+``value_max`` caps the target critics' value of the next state at the most any state can
+return (the largest reward a step, forever), which an overestimating critic otherwise grows past.
 """
 from __future__ import annotations
 
@@ -41,6 +43,9 @@ class LeanSACLoss(SACLoss):
     ``ValueOperator`` over an MLP of ``nn.Linear`` layers and activations
     (:func:`~pipeline.rl.sac.make_sac_actor`, :func:`~pipeline.rl.sac.make_sac_qvalue`).
     """
+
+    #: the cap on the target critics' ``Q(s', a')`` in the TD target (``None``: none); see :func:`~pipeline.rl.sac.make_sac_loss`
+    value_max: float | None = None
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
@@ -83,6 +88,8 @@ class LeanSACLoss(SACLoss):
         with torch.no_grad():  # the TD(0) target from the target critics, as SACLoss's value estimator
             next_action, next_log_prob = self._sample(next_observation)
             next_q = self._critics(self.target_qvalue_network_params, next_observation, next_action)
+            if self.value_max is not None:
+                next_q = next_q.clamp(max=self.value_max)
             next_value = (next_q - alpha * next_log_prob).min(0).values
             target = reward + self.value_estimator.gamma * (~terminated) * next_value
         q = self._critics(self.qvalue_network_params, observation, action)
