@@ -9,7 +9,9 @@ episode. A critic far below the returns it has seen has not propagated the rewar
 It also reads ``Q`` on the stored success steps, and its largest value over the buffer, against the most any step can
 return, ``success_reward / (1 - gamma)`` (the env's largest reward forever, less the entropy term): a critic above it
 has diverged upwards, and an actor that follows it chases the error.
-One CSV row per run and step; the last line of stdout is one JSON object per run.
+One CSV row per run and step; the last line of stdout is one JSON object per run. ``--episodes CSV`` also writes where
+each stored episode left the hand and the first object (Meta-World v3's observation: hand x, y, z at 0-2, the object at
+4-6), at its 100th and last stored step, with its return: a run that stopped succeeding shows where its policy went.
 
     python scripts/sac_value_check.py 'runs/sac-gt/door-close-v3/*' --out runs/sac-gt/door-close-v3-values.csv
 """
@@ -52,9 +54,29 @@ def time_order(stored, collected_frames: int):
     return (stored[torch.arange(len(stored)).roll(-(collected_frames % len(stored)))] if oldest else stored), oldest
 
 
-def check_run(run_dir: Path, success_reward: float, recent: int, chunk: int) -> list[dict]:
-    """The run's success transitions per ``chunk`` frames of its buffer (from the oldest stored frame on), and ``Q``
-    against the collected return by episode step."""
+def episode_ends(stored, oldest: int, at_step: int = 100) -> list[dict]:
+    """Per stored episode (time-ordered dump): its first frame, return, and the hand's and the first object's position at
+    step ``at_step`` (or its last stored step, if shorter) and at its last stored step."""
+    episode, step = stored["episode"].flatten(), stored["step_count"].flatten()
+    reward, observation = stored["next", "reward"].flatten(), stored["observation"]
+    rows = []
+    for index in episode.unique(sorted=True).tolist():
+        at = (episode == index).nonzero().flatten()
+        last = at[step[at].argmax()]
+        middle = at[step[at] == at_step][0] if (step[at] == at_step).any() else last
+        row = {"episode": index, "first_frame": oldest + int(at[0]), "steps": len(at), "return": float(reward[at].sum())}
+        for name, where in (("mid", middle), ("end", last)):
+            for axis, value in zip("xyz", observation[where, 0:3].tolist()):
+                row[f"hand_{axis}_{name}"] = round(value, 3)
+            for axis, value in zip("xyz", observation[where, 4:7].tolist()):
+                row[f"object_{axis}_{name}"] = round(value, 3)
+        rows.append(row)
+    return rows
+
+
+def check_run(run_dir: Path, success_reward: float, recent: int, chunk: int) -> tuple[list[dict], list[dict]]:
+    """The run's success transitions per ``chunk`` frames of its buffer (from the oldest stored frame on), ``Q``
+    against the collected return by episode step, and each stored episode's ends (:func:`episode_ends`)."""
     cfg = load_run_config(run_dir)
     cfg.progress = False
     trainer = make_sac_trainer(cfg)
@@ -81,13 +103,15 @@ def check_run(run_dir: Path, success_reward: float, recent: int, chunk: int) -> 
         at = newest & (step == t)
         if at.any():
             rows.append(base | {"step": t, "q": q[at].mean().item(), "return_to_go": collected[at].mean().item()})
-    return rows
+    ends = [{"run": str(run_dir), "name": cfg.name, "seed": cfg.seed} | row for row in episode_ends(stored, oldest)]
+    return rows, ends
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs_glob")
     parser.add_argument("--out", type=Path, required=True, help="the CSV written")
+    parser.add_argument("--episodes", type=Path, help="also write each stored episode's ends to this CSV")
     parser.add_argument("--success-reward", type=float, default=10.0, help="the env reward a step of a solved task earns")
     parser.add_argument("--recent", type=int, default=6000, help="newest frames whose Q is compared")
     parser.add_argument("--chunk", type=int, default=2000, help="frames per count of success transitions")
@@ -99,8 +123,11 @@ def main() -> None:
     if not runs:
         parser.error(f"no finished run dir (a config.yaml and a checkpoint at collector.total_frames) matches {args.runs_glob!r}")
     torch.set_num_threads(1)
-    rows = [row for run in runs for row in check_run(run, args.success_reward, args.recent, args.chunk)]
+    checked = [check_run(run, args.success_reward, args.recent, args.chunk) for run in runs]
+    rows = [row for run_rows, _ in checked for row in run_rows]
     write_csv_atomic(args.out, rows)
+    if args.episodes:
+        write_csv_atomic(args.episodes, [row for _, ends in checked for row in ends])
     summary = {}
     for row in rows:
         entry = summary.setdefault(f"{row['name']} seed {row['seed']}", {

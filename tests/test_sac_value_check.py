@@ -20,3 +20,17 @@ def test_a_full_ring_buffer_is_read_oldest_frame_first():
     assert ordered["frame"].tolist() == [2, 3, 4, 5, 6] and oldest == 2
     unwrapped, oldest = time_order(ring[:3], collected_frames=3)
     assert unwrapped["frame"].tolist() == [5, 6, 2] and oldest == 0
+
+
+def test_episode_ends_read_each_episodes_middle_and_last_step_and_return():
+    episode_ends = load_script("sac_value_check").episode_ends
+    observation = torch.zeros(5, 39)
+    observation[:, 0] = torch.arange(5.0)  # hand x = row
+    observation[:, 4] = 10 + torch.arange(5.0)  # object x = 10 + row
+    stored = TensorDict(
+        episode=torch.tensor([7, 8, 7, 8, 7]), step_count=torch.tensor([0, 0, 1, 1, 2]), observation=observation,
+        next=TensorDict(reward=torch.tensor([1.0, 2.0, 3.0, 4.0, 5.0]).view(-1, 1), batch_size=[5]), batch_size=[5])
+    first, second = episode_ends(stored, oldest=100, at_step=1)
+    assert (first["episode"], first["first_frame"], first["steps"], first["return"]) == (7, 100, 3, 9.0)
+    assert (first["hand_x_mid"], first["hand_x_end"], first["object_x_end"]) == (2.0, 4.0, 14.0)
+    assert (second["episode"], second["first_frame"], second["return"], second["hand_x_mid"]) == (8, 101, 6.0, 3.0)
