@@ -43,7 +43,8 @@ loss:
   target_entropy: null    # entropy target of the temperature; null: -action_dim (-4)
   max_reward: null        # the task's largest reward a step (Meta-World v3: 10): the target critics' Q(s', a') is
                           # capped at max_reward / (1 - gamma), the most a state can return (null: no cap, SACLoss's
-                          # target). Failing door-close-v3 seeds' critics grew to 1.2-1.75x that (README)
+                          # target). Failing door-close-v3 seeds' critics grew to 1.4-1.75x that after they lost the
+                          # door; the cap holds them at it but did not keep the door closed (README)
 
 optim:
   lr: 3.0e-4              # Adam learning rate of actor, critics and temperature (one Adam over all)
