@@ -92,6 +92,26 @@ def test_lean_loss_gives_torchrls_sac_losses_and_gradients(layer_norm):
         torch.testing.assert_close(lean_grad, ref_grad, rtol=1e-4, atol=1e-6)
 
 
+def test_an_n_step_batch_gets_the_n_step_target():
+    spec = Bounded(-1.0, 1.0, shape=(4,))
+    loss = make_sac_loss(make_sac_actor(3, spec, [8]), make_sac_qvalue(3, 4, [8]), spec, gamma=0.9, alpha_init=1e-9,
+                         fixed_alpha=True)
+    for params in (loss.qvalue_network_params, loss.target_qvalue_network_params):  # every Q is 3
+        params["module", "2", "weight"].data.zero_()
+        params["module", "2", "bias"].data.fill_(3.0)
+    column = lambda *values: torch.tensor(values).view(-1, 1)  # noqa: E731
+    one_step = TensorDict(observation=torch.zeros(2, 3), action=torch.zeros(2, 4), next=TensorDict(
+        observation=torch.zeros(2, 3), reward=column(1.0, 1.0), done=column(False, False),
+        terminated=column(False, False), batch_size=[2]), batch_size=[2])
+    n_step = one_step.clone()
+    n_step["n_step"] = TensorDict(observation=torch.zeros(2, 3), reward=column(2.0, 1.5), gamma=column(0.81, 0.9),
+                                  terminated=column(False, True), batch_size=[2])
+    # one step: 1 + 0.9 * 3 = 3.7 for both, error 0.49; n-step: 2 + 0.81 * 3 = 4.43 (error 2.0449), and 1.5 for the
+    # window that ends in a terminal state (error 2.25); two critics, batch mean
+    assert loss(one_step)["loss_qvalue"].item() == pytest.approx(2 * 0.49, abs=1e-5)
+    assert loss(n_step)["loss_qvalue"].item() == pytest.approx(2.0449 + 2.25, abs=1e-4)
+
+
 def test_lean_loss_refuses_a_critic_it_cannot_batch():
     class ConstantQ(nn.Module):
         def __init__(self):
@@ -152,6 +172,19 @@ def test_resume_restores_the_replay_buffer_networks_and_frame_count(short_run, t
     assert [frames for frames, _ in read_csv(run_dir, "train/loss_qvalue")] == [100, 200, 300]
 
 
+def test_n_steps_stores_each_transitions_discounted_reward_sum_and_trains(tmp_path):
+    trainer = train_sac(small_config(tmp_path / "run", "collector.total_frames=200", "loss.n_steps=3"))
+    stored = trainer.replay_buffer[:100]  # the first batch: env 0's steps 0-49, then env 1's
+    reward, n_step = stored["next", "reward"].flatten(), stored["n_step"]
+    gamma = 0.99
+    for t in (0, 10, 47):  # windows inside env 0's 50 steps: three rewards, bootstrapped from the observation after
+        assert n_step["reward"][t].item() == pytest.approx((reward[t] + gamma * reward[t + 1] + gamma**2 * reward[t + 2]).item(), rel=1e-5)
+        torch.testing.assert_close(n_step["observation"][t], stored["next", "observation"][t + 2])
+    assert n_step["gamma"][:48].flatten().tolist() == pytest.approx([gamma**3] * 48)
+    assert n_step["gamma"][48:50].flatten().tolist() == pytest.approx([gamma**2, gamma])  # the batch's end
+    assert [frames for frames, _ in read_csv(tmp_path / "run", "train/loss_qvalue")] == [100, 200]
+
+
 def test_alpha_lr_steps_the_temperature_alone_at_its_own_rate(tmp_path):
     one = make_sac_trainer(small_config(tmp_path / "one", "collector.total_frames=100"))
     two = make_sac_trainer(small_config(tmp_path / "two", "collector.total_frames=100", "optim.alpha_lr=0.01"))
@@ -187,6 +220,8 @@ def narrow_reward_model(tmp_path_factory) -> Path:
         (["learner=sac", "optim.clip_epsilon=0.1"], "unknown config key 'optim.clip_epsilon'"),
         (["learner=sac", "optim.tau=0"], "optim.tau must be in (0, 1], got 0.0"),
         (["learner=sac", "optim.alpha_lr=0"], "optim.alpha_lr must be > 0, got 0.0"),
+        (["learner=sac", "loss.n_steps=0"], "loss.n_steps must be >= 1, got 0"),
+        (["+experiment=sac_pebble", "loss.n_steps=3"], "loss.n_steps=3 sums the env's rewards once, at collection: it needs reward.kind=env"),
         (["learner=sac", "collector.frames_per_batch=201"], "must be a positive multiple of env.num_envs=4"),
         (["learner=sac", "reward.kind=subgoal"], "reward.kind must be one of env, preference, got 'subgoal'"),
         (["learner=sac", "reward.kind=preference"], "needs reward.preference.path (a saved reward ensemble) or feedback.budget > 0"),

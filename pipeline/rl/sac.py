@@ -57,6 +57,7 @@ from pipeline.rl.feedback import EpisodeIndex, FeedbackHook
 from pipeline.rl.state_entropy import StateEntropyReward
 from pipeline.rl.hooks import EpisodeStats, Evaluation, OptimizationStats, ReplayBufferHook, make_logger
 from pipeline.rl.models import ACTIVATIONS
+from pipeline.rl.n_step import N_STEP_KEYS, NStepTargets
 from pipeline.rl.ppo import EVAL_SEED_OFFSET, envs_and_batch_bytes
 from pipeline.rl.rewards import make_reward_postproc
 from pipeline.rl.sac_loss import LeanSACLoss
@@ -189,6 +190,8 @@ def make_sac_trainer(cfg) -> Trainer:
     # ---- env, and the learned reward (if any) that relabels each collected batch
     env = make_sac_env(cfg, learner_envs(cfg), cfg.seed)
     relabel = make_reward_postproc(cfg.reward, env, tasks=cfg.env.run_tasks, seed=cfg.seed)  # its transform also relabels the buffer
+    # loss.n_steps > 1: each batch also carries its n-step targets (env reward only: the config refuses a learned one)
+    postproc = NStepTargets(cfg.loss.gamma, cfg.loss.n_steps) if cfg.loss.n_steps > 1 else relabel
     observation_dim = env.observation_spec["observation"].shape[-1]
     action_spec = env.action_spec_unbatched
 
@@ -203,7 +206,7 @@ def make_sac_trainer(cfg) -> Trainer:
     # learned reward stay on the CPU; the policy's inputs and actions, and each sampled minibatch, cross to the device.
     # Ray: workers step CPU copies of the actor (pipeline/rl/collection.py); the reward still labels batches here
     collector = make_collector(
-        cfg, env, actor, functools.partial(make_sac_env, cfg), postproc=relabel,
+        cfg, env, actor, functools.partial(make_sac_env, cfg), postproc=postproc,
         device=device, init_random_frames=cfg.collector.init_random_frames,
     )
 
@@ -252,6 +255,7 @@ def make_sac_trainer(cfg) -> Trainer:
     EpisodeIndex(cfg.env.num_envs).register(trainer)
     keys = [key for key in BUFFER_KEYS if cfg.reward.kind != "env" or key != ("next", "env_reward")]  # env: no copy
     keys += [MUJOCO_STATE_KEY] if records_state(cfg) else []  # what a person's clips are rendered from
+    keys += list(N_STEP_KEYS) if cfg.loss.n_steps > 1 else []
     ReplayBufferHook(buffer, keys=keys, device=device).register(trainer)
     trainer.register_op("post_optim", target_updater.step)  # after every update, as PEBBLE
     if cfg.feedback.unsupervised_frames:  # PEBBLE's state-entropy phase after the random frames

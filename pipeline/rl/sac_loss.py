@@ -12,9 +12,11 @@ layer on their stacked parameters, and the actor is called once per state batch.
 The math is SAC v2 as SACLoss computes it (clipped double Q, TD(0) target that bootstraps
 unless ``terminated``, squared TD errors summed over the critics and averaged over the
 batch, a learned temperature); for the same seed it draws the same noise in the same
-order, so its losses equal SACLoss's (tests/test_sac.py). One addition, off by default:
+order, so its losses equal SACLoss's (tests/test_sac.py). Two additions, off by default:
 ``value_max`` caps the target critics' value of the next state at the most any state can
-return (the largest reward a step, forever), which an overestimating critic otherwise grows past.
+return (the largest reward a step, forever), which an overestimating critic otherwise grows past;
+and a batch that carries ``("n_step", ...)`` entries (:mod:`pipeline.rl.n_step`) gets the n-step
+target ``R_t^(k) + gamma^k V(s_{t+k})`` instead of TD(0).
 """
 from __future__ import annotations
 
@@ -37,8 +39,8 @@ class LeanSACLoss(SACLoss):
     """:class:`~torchrl.objectives.SACLoss` (v2, two critics, ``l2``) whose forward works on tensors.
 
     It reads ``observation``, ``action`` and ``("next", observation / reward / terminated)``
-    and returns ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``alpha`` and ``entropy``,
-    as SACLoss does. The actor must be a ``ProbabilisticActor`` whose module maps
+    (or, when present, ``("n_step", observation / reward / gamma / terminated)``) and returns
+    ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``alpha`` and ``entropy``, as SACLoss does. The actor must be a ``ProbabilisticActor`` whose module maps
     ``observation`` to ``loc`` and ``scale`` of a ``TanhNormal`` on ``[-1, 1]``; the critic a
     ``ValueOperator`` over an MLP of ``nn.Linear`` layers and activations
     (:func:`~pipeline.rl.sac.make_sac_actor`, :func:`~pipeline.rl.sac.make_sac_qvalue`).
@@ -82,8 +84,10 @@ class LeanSACLoss(SACLoss):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         observation, action = tensordict.get("observation"), tensordict.get("action")
-        next_observation = tensordict.get(("next", "observation"))
-        reward, terminated = tensordict.get(("next", "reward")), tensordict.get(("next", "terminated"))
+        step = "n_step" if "n_step" in tensordict.keys() else "next"  # the n-step target when the batch carries it
+        next_observation = tensordict.get((step, "observation"))
+        reward, terminated = tensordict.get((step, "reward")), tensordict.get((step, "terminated"))
+        gamma = tensordict.get(("n_step", "gamma")) if step == "n_step" else self.value_estimator.gamma
         alpha = self._alpha
         with torch.no_grad():  # the TD(0) target from the target critics, as SACLoss's value estimator
             next_action, next_log_prob = self._sample(next_observation)
@@ -91,7 +95,7 @@ class LeanSACLoss(SACLoss):
             if self.value_max is not None:
                 next_q = next_q.clamp(max=self.value_max)
             next_value = (next_q - alpha * next_log_prob).min(0).values
-            target = reward + self.value_estimator.gamma * (~terminated) * next_value
+            target = reward + gamma * (~terminated) * next_value
         q = self._critics(self.qvalue_network_params, observation, action)
         loss_qvalue = (q - target).square().sum(0).mean()
         new_action, log_prob = self._sample(observation)
