@@ -37,7 +37,7 @@ RESUMABLE_KEYS = {"progress", "collector.total_frames", "collector.ray_address",
 ADDED_KEYS = {  # newer than some run dirs: what their runs had
     "collector.backend": "local", "collector.num_collectors": 1,
     "feedback.prior_fraction": 0.5, "feedback.num_prior_pairs": 0, "reward.preference.output": "tanh",
-    "model.critic_layer_norm": False,
+    "model.critic_layer_norm": False, "loss.n_steps": 1,
 }
 
 

@@ -20,9 +20,11 @@ def older_run(run_dir: Path, overrides: list[str], drop: list[str]) -> Path:
 
 
 def test_a_run_older_than_a_key_reads_it_as_its_runs_had(tmp_path):
-    run = older_run(tmp_path / "sac", ["learner=sac", "optim.tau=0.05"], ["model.critic_layer_norm", "feedback.num_prior_pairs"])
+    run = older_run(tmp_path / "sac", ["learner=sac", "optim.tau=0.05"],
+                    ["model.critic_layer_norm", "feedback.num_prior_pairs", "loss.n_steps"])
     cfg = load_run_config(run)
     assert cfg.model.critic_layer_norm is False and cfg.feedback.num_prior_pairs == 0 and cfg.optim.tau == 0.05
+    assert cfg.loss.n_steps == 1
 
 
 def test_keys_another_schema_lacks_are_not_added(tmp_path):
