@@ -4,7 +4,9 @@ from pathlib import Path
 import yaml
 
 from pipeline.cli import check_command_line
-from pipeline.runs import RUN_CONFIG, load_run_config, write_run_config
+import pytest
+
+from pipeline.runs import RUN_CONFIG, check_run_config, load_run_config, write_run_config
 
 
 def older_run(run_dir: Path, overrides: list[str], drop: list[str]) -> Path:
@@ -25,6 +27,15 @@ def test_a_run_older_than_a_key_reads_it_as_its_runs_had(tmp_path):
     cfg = load_run_config(run)
     assert cfg.model.critic_layer_norm is False and cfg.feedback.num_prior_pairs == 0 and cfg.optim.tau == 0.05
     assert cfg.loss.n_steps == 1
+
+
+def test_a_run_older_than_a_key_resumes_with_what_its_runs_had_and_not_with_more(tmp_path):
+    run = older_run(tmp_path / "sac", ["learner=sac"], ["model.critic_layer_norm", "loss.n_steps"])
+    (same,) = check_command_line("train", ["learner=sac"])
+    check_run_config(run, same, resumable=())
+    (other,) = check_command_line("train", ["learner=sac", "loss.n_steps=3"])
+    with pytest.raises(ValueError, match="loss.n_steps: 1 on disk, 3 asked"):
+        check_run_config(run, other, resumable=())
 
 
 def test_keys_another_schema_lacks_are_not_added(tmp_path):
