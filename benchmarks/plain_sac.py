@@ -102,15 +102,16 @@ class PlainSAC:
         for name, part in self.modules().items():
             part.load_state_dict(state[name])
 
-    def update(self, o: torch.Tensor, a: torch.Tensor, r: torch.Tensor, o2: torch.Tensor) -> None:
-        """One update on a minibatch of transitions (Meta-World never terminates: every target bootstraps)."""
+    def update(self, o: torch.Tensor, a: torch.Tensor, r: torch.Tensor, o2: torch.Tensor, discount: torch.Tensor) -> None:
+        """One update on a minibatch of transitions (Meta-World never terminates: every target bootstraps), each
+        bootstrapping from ``o2`` with its ``discount`` (gamma, or gamma^k after a k-step reward sum)."""
         alpha = self.log_alpha.exp().detach()
         with torch.no_grad():
             a2, logp2 = self.actor(o2)
             oa2 = torch.cat([o2, a2], -1)
             next_q = torch.min(self.q1_target(oa2), self.q2_target(oa2))
             next_q = next_q if self.value_max is None else next_q.clamp(max=self.value_max)
-            target = r + self.gamma * (next_q - alpha * logp2)
+            target = r + discount * (next_q - alpha * logp2)
         oa = torch.cat([o, a], -1)
         q_loss = (self.q1(oa) - target).pow(2).mean() + (self.q2(oa) - target).pow(2).mean()
         if self.update_order == "joint":  # rewardpipe's: the actor moves against the critics as they were before this update
@@ -140,6 +141,32 @@ class PlainSAC:
             for net, target_net in ((self.q1, self.q1_target), (self.q2, self.q2_target)):
                 for p, tp in zip(net.parameters(), target_net.parameters()):
                     tp.lerp_(p, self.tau)
+
+
+class NStepWindow:
+    """One env's transitions whose n-step target is still open (rewardpipe's ``loss.n_steps``, TorchRL's MultiStep).
+
+    Each transition leaves with its discounted reward sum over up to ``n`` steps, the observation it bootstraps from
+    and ``gamma^k``: after ``n`` steps, or earlier when its episode or the batch ends (:meth:`close`). With ``n = 1``
+    every transition leaves at once, as ``(obs, action, reward, next_obs, gamma)``.
+    """
+
+    def __init__(self, n: int, gamma: float):
+        self.n, self.gamma, self.open = n, gamma, []
+
+    def push(self, obs, action, reward: float, next_obs) -> list[tuple]:
+        self.open.append((obs, action, reward))
+        return self.close(next_obs, keep=self.n - 1)
+
+    def close(self, next_obs, keep: int = 0) -> list[tuple]:
+        """The open transitions but the newest ``keep``, bootstrapping from ``next_obs``."""
+        closed = []
+        while len(self.open) > keep:
+            rewards = [reward for _, _, reward in self.open]
+            obs, action, _ = self.open.pop(0)
+            closed.append((obs, action, sum(self.gamma**j * r for j, r in enumerate(rewards)), next_obs,
+                           self.gamma ** len(rewards)))
+        return closed
 
 
 class StateEntropyBonus:
@@ -216,6 +243,7 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--gamma", type=float, default=0.99)                          # loss.gamma
     parser.add_argument("--alpha-init", type=float, default=0.1)                      # loss.alpha_init
     parser.add_argument("--max-reward", type=float)                                  # loss.max_reward (default: no cap)
+    parser.add_argument("--n-steps", type=int, default=1)                             # loss.n_steps
     parser.add_argument("--lr", type=float, default=3e-4)                             # optim.lr
     parser.add_argument("--alpha-lr", type=float)                                    # optim.alpha_lr (default: --lr)
     parser.add_argument("--tau", type=float, default=0.005)                           # optim.tau
@@ -239,6 +267,9 @@ def train(args: argparse.Namespace) -> dict:
     if args.unsupervised_frames < 0 or args.entropy_k < 1:
         raise ValueError(f"--unsupervised-frames must be >= 0 and --entropy-k >= 1, got {args.unsupervised_frames} "
                          f"and {args.entropy_k}")
+    if args.n_steps < 1 or (args.n_steps > 1 and args.unsupervised_frames):
+        raise ValueError(f"--n-steps must be >= 1, and 1 with --unsupervised-frames (the bonus is a one-step reward), got "
+                         f"{args.n_steps} and {args.unsupervised_frames}")
 
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
@@ -246,13 +277,15 @@ def train(args: argparse.Namespace) -> dict:
     args.run_dir.mkdir(parents=True, exist_ok=True)
     name = args.name or "plain-sac" + ("" if args.alpha_loss == "cleanrl" else "-log-alpha") \
         + ("-ln" if args.critic_layer_norm else "") + ("-unsup" if args.unsupervised_frames else "") \
-        + ("" if args.max_reward is None else "-vmax")
+        + ("" if args.max_reward is None else "-vmax") + ("" if args.n_steps == 1 else f"-n{args.n_steps}")
     config = {"name": name, "seed": args.seed, "env": {"task": args.task}} | {
         key: (str(value) if isinstance(value, Path) else value) for key, value in vars(args).items()}
     checkpoint = args.run_dir / CHECKPOINT
     if checkpoint.exists():
         saved = yaml.safe_load((args.run_dir / "config.yaml").read_text())
-        changed = [key for key in saved.keys() | config.keys() if key not in RESUMABLE and saved.get(key) != config.get(key)]
+        defaults = make_parser()  # an option newer than the run reads as its default, which the run had
+        changed = [key for key in saved.keys() | config.keys()
+                   if key not in RESUMABLE and saved.get(key, defaults.get_default(key)) != config.get(key)]
         if changed:
             raise ValueError(f"--run-dir {args.run_dir} holds a run with other settings ({', '.join(sorted(changed))})")
     elif (args.run_dir / "logs").exists():
@@ -269,11 +302,12 @@ def train(args: argparse.Namespace) -> dict:
                    args.update_order, args.critic_layer_norm, args.alpha_lr, args.max_reward)
     bonus = StateEntropyBonus(args.entropy_k)  # in place of the reward until init_random_frames + unsupervised_frames
     buffer = {name: torch.zeros(args.buffer_size, size) for name, size in
-              (("obs", obs_dim), ("action", act_dim), ("reward", 1), ("next_obs", obs_dim))}
+              (("obs", obs_dim), ("action", act_dim), ("reward", 1), ("next_obs", obs_dim), ("discount", 1))}
     counters = {"stored": 0, "cursor": 0, "frames": 0, "next_eval": args.eval_every, "updates_due": 0.0}
     if checkpoint.exists():  # the resume point: learner, buffer, counters, torch's RNG; envs start new episodes
         state = torch.load(checkpoint, weights_only=True)
         sac.load_state_dict(state["sac"])
+        buffer["discount"].fill_(args.gamma)  # a checkpoint from before --n-steps holds one-step transitions
         for name, tensor in state["buffer"].items():
             buffer[name].copy_(tensor)
         counters = state["counters"]
@@ -283,6 +317,15 @@ def train(args: argparse.Namespace) -> dict:
     stored, cursor, frames, next_eval, updates_due = (counters[k] for k in ("stored", "cursor", "frames", "next_eval", "updates_due"))
 
     observations = [env.reset(seed=args.seed + i + frames)[0] for i, env in enumerate(envs)]
+    windows = [NStepWindow(args.n_steps, args.gamma) for _ in envs]  # all closed at every batch's end (and checkpoint)
+
+    def store(transitions: list[tuple]) -> None:
+        nonlocal cursor, stored
+        for row in transitions:
+            for name, value in zip(("obs", "action", "reward", "next_obs", "discount"), row):
+                buffer[name][cursor] = torch.as_tensor(value)
+            cursor, stored = (cursor + 1) % args.buffer_size, min(stored + 1, args.buffer_size)
+
     episode_return, episode_success = np.zeros(args.num_envs), np.zeros(args.num_envs)
     start, start_frames, next_checkpoint = time.perf_counter(), frames, frames + args.checkpoint_every
     last_success, last_eval = float("nan"), float("nan")
@@ -297,18 +340,19 @@ def train(args: argparse.Namespace) -> dict:
                     actions, _ = sac.actor(obs)
             for i, env in enumerate(envs):
                 next_obs, reward, terminated, truncated, info = env.step(actions[i].numpy())
-                buffer["obs"][cursor], buffer["action"][cursor] = obs[i], actions[i]
-                buffer["reward"][cursor], buffer["next_obs"][cursor] = float(reward), torch.as_tensor(next_obs)
-                cursor, stored = (cursor + 1) % args.buffer_size, min(stored + 1, args.buffer_size)
+                store(windows[i].push(obs[i], actions[i], float(reward), next_obs))
                 episode_return[i] += reward
                 episode_success[i] = max(episode_success[i], float(info["success"]))
                 if terminated or truncated:
+                    store(windows[i].close(next_obs))
                     ended_returns.append(episode_return[i])
                     ended_successes.append(episode_success[i])
                     episode_return[i], episode_success[i] = 0.0, 0.0
                     next_obs, _ = env.reset()
                 observations[i] = next_obs
             frames += args.num_envs
+        for i, window in enumerate(windows):  # the batch's end closes every window, as rewardpipe's
+            store(window.close(observations[i]))
         if ended_returns:
             last_success = float(np.mean(ended_successes))
             log("train/episode_return", frames, float(np.mean(ended_returns)))
@@ -317,10 +361,11 @@ def train(args: argparse.Namespace) -> dict:
             updates_due += args.utd_ratio * args.frames_per_batch
             while updates_due >= 1:
                 index = torch.randint(stored, (args.batch_size,))
-                obs, action, reward, next_obs = (buffer[name][index] for name in ("obs", "action", "reward", "next_obs"))
+                obs, action, reward, next_obs, discount = (
+                    buffer[name][index] for name in ("obs", "action", "reward", "next_obs", "discount"))
                 if frames < args.init_random_frames + args.unsupervised_frames:
                     reward = bonus(obs, buffer["obs"][:stored])
-                sac.update(obs, action, reward, next_obs)
+                sac.update(obs, action, reward, next_obs, discount)
                 updates_due -= 1
         if args.eval_every and frames >= next_eval:
             next_eval = (frames // args.eval_every + 1) * args.eval_every

@@ -121,10 +121,11 @@ def plain_updates(cfg, steps: int, buffer_size: int) -> float:
                              cfg.optim.tau)
     obs, act = torch.randn(buffer_size, 39), torch.rand(buffer_size, 4) * 2 - 1
     rew, next_obs = torch.randn(buffer_size, 1), torch.randn(buffer_size, 39)
+    discount = torch.full((buffer_size, 1), cfg.loss.gamma)
 
     def step():
         index = torch.randint(buffer_size, (cfg.buffer.batch_size,))
-        sac.update(obs[index], act[index], rew[index], next_obs[index])
+        sac.update(obs[index], act[index], rew[index], next_obs[index], discount[index])
 
     for _ in range(10):  # warm-up
         step()

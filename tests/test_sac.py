@@ -14,7 +14,9 @@ from torchrl.objectives import SACLoss
 from pipeline.cli import check_command_line, main
 from pipeline.config import TrainPPOConfig, TrainSACConfig
 from pipeline.rewards import RewardEnsemble
+from pipeline.rl.n_step import NStepTargets
 from pipeline.rl.sac import make_sac_actor, make_sac_loss, make_sac_qvalue, make_sac_trainer, train_sac
+from tests.scripts import BENCHMARKS, load_script
 
 # Two envs of 100-step episodes, 100 frames per batch, 20 updates of 32 after 100 random frames, 16-16 nets.
 SMALL = [
@@ -110,6 +112,27 @@ def test_an_n_step_batch_gets_the_n_step_target():
     # window that ends in a terminal state (error 2.25); two critics, batch mean
     assert loss(one_step)["loss_qvalue"].item() == pytest.approx(2 * 0.49, abs=1e-5)
     assert loss(n_step)["loss_qvalue"].item() == pytest.approx(2.0449 + 2.25, abs=1e-4)
+
+
+def test_the_plain_sac_n_step_window_is_rewardpipes():
+    """benchmarks/plain_sac.py's NStepWindow gives each transition the sum, bootstrap and discount of NStepTargets."""
+    window = load_script("plain_sac", BENCHMARKS).NStepWindow(3, 0.9)
+    torch.manual_seed(0)
+    reward, next_observation = torch.rand(1, 12, 1), torch.arange(12.0).view(1, 12, 1)
+    done = torch.zeros(1, 12, 1, dtype=torch.bool)
+    done[0, 4] = True  # an episode ends at step 4, the batch at step 11
+    batch = TensorDict(next=TensorDict(reward=reward, observation=next_observation, done=done, terminated=torch.zeros_like(done),
+                                       batch_size=[1, 12]), batch_size=[1, 12])
+    expected = NStepTargets(gamma=0.9, n_steps=3)(batch)["n_step"]
+    rows = []
+    for t in range(12):
+        rows += window.push(t, None, reward[0, t].item(), next_observation[0, t])
+        rows += window.close(next_observation[0, t]) if done[0, t] else []
+    rows += window.close(next_observation[0, 11])
+    assert [row[0] for row in rows] == list(range(12))
+    torch.testing.assert_close(torch.tensor([row[2] for row in rows]), expected["reward"].flatten())
+    torch.testing.assert_close(torch.stack([row[3] for row in rows]).flatten(), expected["observation"].flatten())
+    assert [row[4] for row in rows] == pytest.approx(expected["gamma"].flatten().tolist())
 
 
 def test_lean_loss_refuses_a_critic_it_cannot_batch():
