@@ -75,11 +75,14 @@ BUFFER_KEYS = (
 #: bytes of one stored transition: float32 observations (2 x 39), action (4), reward and env reward; int64
 #: step_count, episode and the storage's index; bool done and terminated (MuJoCo states of a person's feedback not counted).
 TRANSITION_BYTES = 4 * (2 * OBS_DIM + ACTION_DIM + 2) + 8 * 3 + 2
+#: what ``loss.n_steps > 1`` adds to each (:data:`~pipeline.rl.n_step.N_STEP_KEYS`): float32 observation, reward, gamma; bool terminated
+N_STEP_BYTES = 4 * (OBS_DIM + 2) + 1
 
 
 def memory_bytes(cfg) -> int:
     """What a SAC run holds at once (an estimate, checked before it starts): envs, a batch and a full replay buffer."""
-    return envs_and_batch_bytes(cfg) + cfg.buffer.capacity * TRANSITION_BYTES
+    per_transition = TRANSITION_BYTES + (N_STEP_BYTES if cfg.loss.n_steps > 1 else 0)
+    return envs_and_batch_bytes(cfg) + cfg.buffer.capacity * per_transition
 
 
 class SafeReplayBuffer(TensorDictReplayBuffer):
