@@ -54,11 +54,16 @@ def time_order(stored, collected_frames: int):
     return (stored[torch.arange(len(stored)).roll(-(collected_frames % len(stored)))] if oldest else stored), oldest
 
 
+def env_reward(stored) -> torch.Tensor:
+    """The env's reward of each stored transition: ``env_reward`` where a learned reward took ``reward``'s place."""
+    return stored["next", "env_reward" if "env_reward" in stored["next"].keys() else "reward"].flatten()
+
+
 def episode_ends(stored, oldest: int, at_step: int = 100) -> list[dict]:
     """Per stored episode (time-ordered dump): its first frame, return, and the hand's and the first object's position at
     step ``at_step`` (or its last stored step, if shorter) and at its last stored step."""
     episode, step = stored["episode"].flatten(), stored["step_count"].flatten()
-    reward, observation = stored["next", "reward"].flatten(), stored["observation"]
+    reward, observation = env_reward(stored), stored["observation"]
     rows = []
     for index in episode.unique(sorted=True).tolist():
         at = (episode == index).nonzero().flatten()
@@ -83,7 +88,7 @@ def check_run(run_dir: Path, success_reward: float, recent: int, chunk: int) -> 
     loss, stored = trainer.loss_module, trainer.replay_buffer[:]
     trainer.collector.shutdown()
     stored, oldest = time_order(stored, trainer.collected_frames)
-    reward = stored["next", "env_reward" if "env_reward" in stored["next"].keys() else "reward"].flatten()
+    reward = env_reward(stored)
     solved = reward >= success_reward
     base = {"run": str(run_dir), "name": cfg.name, "seed": cfg.seed, "frames": trainer.collected_frames,
             "success_transitions": int(solved.sum()),
