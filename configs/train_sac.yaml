@@ -41,8 +41,8 @@ loss:
   gamma: 0.99             # discount
   alpha_init: 0.1         # initial entropy temperature (PEBBLE: init_temperature 0.1)
   target_entropy: null    # entropy target of the temperature; null: -action_dim (-4)
-  n_steps: 1              # TD(n) targets: the env's rewards of n steps, then gamma^n V (1: TD(0), SACLoss's); the
-                          # window stops at an episode's or a batch's end. Env reward only (summed once, at collection).
+  n_steps: 1              # TD(n) targets: the rewards of n steps, then gamma^n V (1: TD(0), SACLoss's); the window
+                          # stops at an episode's or a batch's end; a learned reward's sums are redone after each relabel.
                           # 10 with tau 0.05 and critic_layer_norm: door-close-v3 0.96 over seeds 1-3 at 30k (README)
   max_reward: null        # the task's largest reward a step (Meta-World v3: 10): the target critics' Q(s', a') is
                           # capped at max_reward / (1 - gamma), the most a state can return (null: no cap, SACLoss's

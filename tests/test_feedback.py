@@ -323,3 +323,24 @@ def test_a_stopped_pebble_run_resumes_with_its_reward_model_labels_and_buffer(tm
     torch.testing.assert_close(resumed.replay_buffer[:]["next", "reward"], stopped.replay_buffer[:]["next", "reward"])
     resumed.train()
     assert restored.queries_used == 12
+
+
+def test_a_pebble_run_with_n_step_targets_sums_the_relabelled_rewards(tmp_path):
+    """Each session relabels the buffer, and every stored n-step sum follows: it is of the newest learned reward."""
+    (cfg,) = check_command_line("train", [
+        "+experiment=sac_pebble", "env.task=reach-v3", "env.num_envs=2", "env.max_episode_steps=100",
+        "collector.frames_per_batch=100", "collector.init_random_frames=100", "optim.utd_ratio=0.1", "buffer.batch_size=32",
+        "buffer.capacity=1000", "model.hidden_sizes=[16,16]", "eval.every_frames=0", "progress=false",
+        "reward.preference.hidden_dim=8", "feedback.every_frames=100", "feedback.queries_per_session=4",
+        "feedback.budget=12", "feedback.num_candidates=20", "feedback.epochs=2", "loss.n_steps=3",
+        "collector.total_frames=300", f"run_dir={tmp_path / 'run'}",
+    ])
+    trainer = train_sac(cfg)
+    hook = trainer.checkpoint.components["trainer_module.feedback"]
+    assert hook.queries_used == 12  # the last session, at 300 frames, relabelled all 300 stored steps
+    stored = trainer.replay_buffer[:]
+    reward, sums, gamma = stored["next", "reward"].flatten(), stored["n_step", "reward"].flatten(), cfg.loss.gamma
+    torch.testing.assert_close(stored["next", "reward"], hook.reward.scale * hook.model.mean(stored["observation"], stored["action"]) + hook.reward.loc)
+    for t in (0, 20, 147, 260):  # inside a batch's 50-step run of one env
+        torch.testing.assert_close(sums[t], reward[t] + gamma * reward[t + 1] + gamma**2 * reward[t + 2])
+    torch.testing.assert_close(sums[49], reward[49])  # env 0's last step of the first batch: a window of one

@@ -7,7 +7,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torch import nn
-from torchrl.data import Bounded
+from torchrl.data import Bounded, LazyMemmapStorage
 from torchrl.modules import ValueOperator
 from torchrl.objectives import SACLoss
 
@@ -15,7 +15,7 @@ from pipeline.cli import check_command_line, main
 from pipeline.config import TrainPPOConfig, TrainSACConfig
 from pipeline.rewards import RewardEnsemble
 from pipeline.rl.n_step import NStepTargets
-from pipeline.rl.sac import make_sac_actor, make_sac_loss, make_sac_qvalue, make_sac_trainer, train_sac
+from pipeline.rl.sac import SafeReplayBuffer, make_sac_actor, make_sac_loss, make_sac_qvalue, make_sac_trainer, train_sac
 from tests.scripts import BENCHMARKS, load_script
 
 # Two envs of 100-step episodes, 100 frames per batch, 20 updates of 32 after 100 random frames, 16-16 nets.
@@ -112,6 +112,29 @@ def test_an_n_step_batch_gets_the_n_step_target():
     # window that ends in a terminal state (error 2.25); two critics, batch mean
     assert loss(one_step)["loss_qvalue"].item() == pytest.approx(2 * 0.49, abs=1e-5)
     assert loss(n_step)["loss_qvalue"].item() == pytest.approx(2.0449 + 2.25, abs=1e-4)
+
+
+def test_resum_sums_each_window_again_from_the_stored_rewards_across_the_rings_end():
+    """After a relabel, every stored window's sum is of the new rewards, also a window that wraps around the ring."""
+    n_step = NStepTargets(gamma=0.5, n_steps=3)
+    buffer = SafeReplayBuffer(storage=LazyMemmapStorage(10), batch_size=4)
+    for first in (0, 6):  # two [1, 6] batches: the second fills rows 6-9, then overwrites rows 0-1
+        done = torch.zeros(1, 6, 1, dtype=torch.bool)
+        done[0, 1] = True  # an episode ends at each batch's step 1
+        batch = TensorDict(next=TensorDict(
+            reward=torch.ones(1, 6, 1), observation=torch.arange(first, first + 6.0).view(1, 6, 1), done=done,
+            terminated=torch.zeros_like(done), batch_size=[1, 6]), batch_size=[1, 6])
+        buffer.extend(n_step(batch).reshape(-1))
+    storage = buffer.storage
+    relabelled = storage.get(torch.arange(10))
+    relabelled.set(("next", "reward"), torch.arange(10.0).view(10, 1) ** 2)  # a reward that differs per row
+    storage.set(torch.arange(10), relabelled, set_cursor=False)
+    n_step.resum(buffer)
+    r = lambda row: float(row**2)  # noqa: E731
+    # rows 2-5: the first batch's steps 2-5; rows 6-9 and 0-1: the second batch's steps 0-5 (episode end at step 1)
+    windows = {2: [2, 3, 4], 3: [3, 4, 5], 4: [4, 5], 5: [5], 6: [6, 7], 7: [7], 8: [8, 9, 0], 9: [9, 0, 1], 0: [0, 1], 1: [1]}
+    expected = [sum(0.5**j * r(row) for j, row in enumerate(windows[i])) for i in range(10)]
+    assert storage.get(torch.arange(10))["n_step", "reward"].flatten().tolist() == pytest.approx(expected)
 
 
 def test_the_plain_sac_n_step_window_is_rewardpipes():
@@ -244,7 +267,8 @@ def narrow_reward_model(tmp_path_factory) -> Path:
         (["learner=sac", "optim.tau=0"], "optim.tau must be in (0, 1], got 0.0"),
         (["learner=sac", "optim.alpha_lr=0"], "optim.alpha_lr must be > 0, got 0.0"),
         (["learner=sac", "loss.n_steps=0"], "loss.n_steps must be >= 1, got 0"),
-        (["+experiment=sac_pebble", "loss.n_steps=3"], "loss.n_steps=3 sums the env's rewards once, at collection: it needs reward.kind=env"),
+        (["+experiment=sac_pebble", "loss.n_steps=3", "feedback.unsupervised_frames=100", "feedback.start_frame=2100"],
+         "loss.n_steps=3 sums stored rewards, and the state-entropy bonus is drawn per minibatch: it needs feedback.unsupervised_frames=0, got 100"),
         (["learner=sac", "collector.frames_per_batch=201"], "must be a positive multiple of env.num_envs=4"),
         (["learner=sac", "reward.kind=subgoal"], "reward.kind must be one of env, preference, got 'subgoal'"),
         (["learner=sac", "reward.kind=preference"], "needs reward.preference.path (a saved reward ensemble) or feedback.budget > 0"),

@@ -384,10 +384,9 @@ class TrainSACConfig(TrainingConfig):
         if self.optim.alpha_lr is not None:
             positive("optim.alpha_lr", self.optim.alpha_lr)
         at_least("loss.n_steps", self.loss.n_steps, 1)
-        if self.loss.n_steps > 1 and (self.reward.kind != "env" or self.feedback.unsupervised_frames):
-            raise ValueError(f"loss.n_steps={self.loss.n_steps} sums the env's rewards once, at collection: it needs "
-                             f"reward.kind=env and feedback.unsupervised_frames=0, got {self.reward.kind!r} and "
-                             f"{self.feedback.unsupervised_frames}")
+        if self.loss.n_steps > 1 and self.feedback.unsupervised_frames:
+            raise ValueError(f"loss.n_steps={self.loss.n_steps} sums stored rewards, and the state-entropy bonus is drawn "
+                             f"per minibatch: it needs feedback.unsupervised_frames=0, got {self.feedback.unsupervised_frames}")
         if self.optim.max_grad_norm is not None and not self.optim.max_grad_norm > 0:
             raise ValueError(f"optim.max_grad_norm must be null or > 0, got {self.optim.max_grad_norm}")
         if self.eval.video:

@@ -193,6 +193,8 @@ class FeedbackHook(TrainerHookBase):
         seed (int): seeds candidates, uniform selection, noisy teachers and minibatches.
         live (LiveSegments, optional): for a labeler that shows the segments (``label(..., queries=)``,
             :class:`~pipeline.labelling.HumanLabeler`); the buffer must then hold ``mujoco_state``.
+        n_step (NStepTargets, optional): the run's n-step targets (``loss.n_steps > 1``), whose stored sums
+            are summed again after each relabel (:meth:`~pipeline.rl.n_step.NStepTargets.resum`).
     """
 
     def __init__(
@@ -221,6 +223,7 @@ class FeedbackHook(TrainerHookBase):
         num_prior_pairs: int = 0,
         seed: int = 0,
         live=None,
+        n_step=None,
     ):
         if update not in UPDATE_RULES:
             raise ValueError(f"update must be one of {', '.join(UPDATE_RULES)}, got {update!r}")
@@ -244,7 +247,7 @@ class FeedbackHook(TrainerHookBase):
             raise ValueError(f"prior episodes of {prior_episodes.shape[-1]} steps are shorter than segment_length={segment_length}")
         if not callable(getattr(labeler, "label", None)):
             raise ValueError(f"the labeler must have a label(rewards_pair) method, got {type(labeler).__name__}")
-        self.buffer, self.reward, self.labeler, self.live = buffer, reward, labeler, live
+        self.buffer, self.reward, self.labeler, self.live, self.n_step = buffer, reward, labeler, live, n_step
         self.model = reward.reward_model
         self.init_model = copy.deepcopy(self.model) if update == "adapt" else None  # the meta-init, kept fixed
         self.update, self.method = update, method
@@ -334,8 +337,8 @@ class FeedbackHook(TrainerHookBase):
             raise ValueError("feedback.prior_set needs a simulated teacher: prior segments hold no MuJoCo states to show a person")
 
     @classmethod
-    def from_config(cls, cfg, buffer: ReplayBuffer, reward) -> FeedbackHook:
-        """The hook of a :class:`~pipeline.config.TrainSACConfig`'s ``feedback`` section."""
+    def from_config(cls, cfg, buffer: ReplayBuffer, reward, n_step=None) -> FeedbackHook:
+        """The hook of a :class:`~pipeline.config.TrainSACConfig`'s ``feedback`` section (``n_step``: its n-step sums)."""
         from pipeline.preferences import make_teacher
 
         fb = cfg.feedback
@@ -350,7 +353,7 @@ class FeedbackHook(TrainerHookBase):
             method=fb.method, segment_length=fb.segment_length, num_candidates=fb.num_candidates,
             recent_frames=fb.recent_frames, adapt_steps=fb.adapt_steps, adapt_lr=fb.adapt_lr, epochs=fb.epochs,
             batch_size=fb.batch_size, lr=fb.lr, reward_std=fb.reward_std, prior_episodes=prior,
-            prior_fraction=fb.prior_fraction, num_prior_pairs=fb.num_prior_pairs, seed=cfg.seed,
+            prior_fraction=fb.prior_fraction, num_prior_pairs=fb.num_prior_pairs, seed=cfg.seed, n_step=n_step,
         )
 
     @property
@@ -433,6 +436,8 @@ class FeedbackHook(TrainerHookBase):
         if self.reward_std is not None:
             self.standardise_reward()
         relabel_buffer(self.buffer, self.reward)
+        if self.n_step is not None:
+            self.n_step.resum(self.buffer)
         self.sessions += 1
         fit = evaluate_reward_model(self.model, self.labelled)
         unchosen = torch.ones(len(candidates), dtype=torch.bool)

@@ -10,13 +10,18 @@ collected ``[env, time]`` batch and stores its result under ``"n_step"``, leavin
 untouched: logged returns, success, feedback segments and the replay buffer's one-step rewards
 stay the env's steps. The window stops at an episode's end (``done``) and at the batch's end, where
 ``k`` is smaller; :class:`~pipeline.rl.sac_loss.LeanSACLoss` discounts by ``gamma^k``.
-The n-step rewards are summed once, at collection: a reward that changes later (a learned reward
-relabelled after feedback, the state-entropy bonus) would leave them stale, so those are refused
-with ``n_steps > 1`` (:meth:`pipeline.config.TrainSACConfig.__post_init__`).
+A learned reward labels each batch first (``relabel``), so the sums are of the reward SAC learns
+from; after a feedback session relabels the buffer, :meth:`NStepTargets.resum` sums them again
+from the stored one-step rewards. The state-entropy bonus, drawn per sampled minibatch, is not
+stored and so cannot be summed: ``n_steps > 1`` refuses it (:meth:`pipeline.config.TrainSACConfig.__post_init__`).
 """
 from __future__ import annotations
 
+import math
+
+import torch
 from tensordict import TensorDict, TensorDictBase
+from torchrl.data import ReplayBuffer
 from torchrl.data.postprocs import MultiStep
 
 __all__ = ["NStepTargets", "N_STEP_KEYS"]
@@ -28,6 +33,12 @@ N_STEP_KEYS = (("n_step", "reward"), ("n_step", "observation"), ("n_step", "gamm
 
 class NStepTargets:
     """The Collector's ``postproc``: adds ``("n_step", ...)`` (:data:`N_STEP_KEYS`) to each ``[env, time]`` batch.
+
+    Args:
+        gamma (float): the discount.
+        n_steps (int): the most rewards a window sums.
+        relabel (callable, optional): the learned reward's postproc, run on each batch first so the sums are
+            of the reward SAC learns from. Defaults to ``None`` (the env's reward).
 
     Examples:
         >>> import torch
@@ -42,10 +53,12 @@ class NStepTargets:
         [0.25, 0.5, 0.25, 0.5]
     """
 
-    def __init__(self, gamma: float, n_steps: int):
+    def __init__(self, gamma: float, n_steps: int, relabel=None):
+        self.gamma, self.n_steps, self.relabel = gamma, n_steps, relabel
         self.multi_step = MultiStep(gamma=gamma, n_steps=n_steps)
 
     def __call__(self, batch: TensorDictBase) -> TensorDictBase:
+        batch = batch if self.relabel is None else self.relabel(batch)
         step = batch.get("next")
         # "bootstrap_terminated" is no done key of MultiStep's, so it is gathered at t + k with the observation
         window = TensorDict(
@@ -59,3 +72,26 @@ class NStepTargets:
         batch.set(("n_step", "gamma"), out.get("gamma").unsqueeze(-1).to(step.get("reward").dtype))
         batch.set(("n_step", "terminated"), out.get(("next", "bootstrap_terminated")))
         return batch
+
+    @torch.no_grad()
+    def resum(self, buffer: ReplayBuffer, chunk_size: int = 65536) -> None:
+        """Sum every stored ``("n_step", "reward")`` again from the stored ``("next", "reward")`` (after a relabel).
+
+        A window is the ``k`` storage rows from its own on (``k`` read back from its ``gamma^k``): a batch
+        is stored ``[env, time]``-flattened, its windows stop at each env's end of the batch, and the ring
+        overwrites a batch from its first row on, so the rows a surviving window reads have survived too.
+        """
+        storage, size = buffer.storage, len(buffer)
+        chunks = torch.arange(size).split(chunk_size)
+        stored = [storage.get(index).select(("next", "reward"), ("n_step", "gamma")) for index in chunks]
+        reward = torch.cat([chunk.get(("next", "reward")) for chunk in stored]).squeeze(-1)
+        gamma_k = torch.cat([chunk.get(("n_step", "gamma")) for chunk in stored]).squeeze(-1)
+        steps = (gamma_k.double().log() / math.log(self.gamma)).round().long()  # each window's k
+        offsets = torch.arange(self.n_steps)
+        rows = (torch.arange(size).unsqueeze(-1) + offsets) % size  # [N, n]; wraps only when the ring is full
+        discounts = (self.gamma ** offsets.to(reward.dtype)) * (offsets < steps.unsqueeze(-1))
+        sums = (reward[rows] * discounts).sum(-1, keepdim=True)
+        for index in chunks:
+            chunk = storage.get(index)
+            chunk.set(("n_step", "reward"), sums[index].to(chunk.get(("n_step", "reward")).dtype))
+            storage.set(index, chunk, set_cursor=False)

@@ -193,8 +193,9 @@ def make_sac_trainer(cfg) -> Trainer:
     # ---- env, and the learned reward (if any) that relabels each collected batch
     env = make_sac_env(cfg, learner_envs(cfg), cfg.seed)
     relabel = make_reward_postproc(cfg.reward, env, tasks=cfg.env.run_tasks, seed=cfg.seed)  # its transform also relabels the buffer
-    # loss.n_steps > 1: each batch also carries its n-step targets (env reward only: the config refuses a learned one)
-    postproc = NStepTargets(cfg.loss.gamma, cfg.loss.n_steps) if cfg.loss.n_steps > 1 else relabel
+    # loss.n_steps > 1: each batch also carries its n-step targets, summed after the learned reward labelled it
+    n_step = NStepTargets(cfg.loss.gamma, cfg.loss.n_steps, relabel) if cfg.loss.n_steps > 1 else None
+    postproc = n_step or relabel
     observation_dim = env.observation_spec["observation"].shape[-1]
     action_spec = env.action_spec_unbatched
 
@@ -265,7 +266,7 @@ def make_sac_trainer(cfg) -> Trainer:
         until = cfg.collector.init_random_frames + cfg.feedback.unsupervised_frames
         StateEntropyReward(buffer, until, k=cfg.feedback.entropy_k).register(trainer)
     if cfg.feedback.budget:
-        FeedbackHook.from_config(cfg, buffer, relabel.transform).register(trainer)
+        FeedbackHook.from_config(cfg, buffer, relabel.transform, n_step=n_step).register(trainer)
     EpisodeStats().register(trainer)
     OptimizationStats().register(trainer)
     if cfg.eval.every_frames:
