@@ -31,10 +31,12 @@ LAUNCHER_ARGS=${LAUNCHER_ARGS:-}   # its settings, e.g. hydra.launcher.n_jobs=2 
 REPORT="optimizer=sgd steps=75 lr=0.01 weight_decay=0"   # the report's adaptation
 STRONG=${STRONG:-"optimizer=adam steps=300 lr=0.001 weight_decay=0.0001"}   # replace with runs/select/recipes.csv's best for scratch
 INIT_RECIPE=${INIT_RECIPE:-$REPORT}   # replace with runs/select/recipes.csv's best for the meta-init
-# CPU-sized pre-training: 5 tasks x (32 support + 32 query) pairs per outer step (the report: 64 + 64);
+# CPU-sized pre-training by default: 5 tasks x (32 support + 32 query) pairs per outer step (the report: 64 + 64);
 # measured CPU s per outer step (benchmarks/meta_step.py --pairs 32): maml 0.75, reptile (5 inner) 0.94,
 # iterated MAML (3 inner) 1.64, so each run below is about 7-8 min of one core (wall time grows with load).
-PRETRAIN="dataset_root=$SET support_pairs=32 query_pairs=32 tasks_per_step=${TASKS_PER_STEP:-5} valid_every=25 checkpoint_every=25 num_threads=1 progress=false"
+# Real scale: PAIRS=64 MAML_STEPS=1000 VALID_EVERY=100 (the report's pairs and epochs; maml ~1.5 s a step at 64).
+PAIRS=${PAIRS:-32}
+PRETRAIN="dataset_root=$SET support_pairs=$PAIRS query_pairs=$PAIRS tasks_per_step=${TASKS_PER_STEP:-5} valid_every=${VALID_EVERY:-25} checkpoint_every=${VALID_EVERY:-25} num_threads=1 progress=false"
 declare -A ALGORITHM_ARGS=(
   [maml]="algorithm=maml inner_steps=1 outer_steps=${MAML_STEPS:-550}"
   [reptile]="algorithm=reptile inner_steps=5 outer_lr=0.5 outer_steps=${REPTILE_STEPS:-450}"
