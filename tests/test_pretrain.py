@@ -75,6 +75,11 @@ def test_run_writes_checkpoint_queries_and_logs(dataset_root, tmp_path):
     for name, tensor in run.model.state_dict().items():
         assert torch.equal(saved.state_dict()[name], tensor), name
     assert not torch.equal(saved.state_dict()["net.0.weight"], RewardEnsemble(hidden_dim=8, num_members=2).state_dict()["net.0.weight"])
+    inits = sorted(path.name for path in (out / "inits").iterdir())  # every checkpoint's step (checkpoint_every=2)
+    assert inits == ["step-000002", "step-000004", "step-000006"]
+    last, first = (RewardEnsemble.from_checkpoint(out / "inits" / step / "reward_ensemble.safetensors") for step in (inits[-1], inits[0]))
+    assert all(torch.equal(last.state_dict()[name], tensor) for name, tensor in saved.state_dict().items())
+    assert not torch.equal(first.state_dict()["net.0.weight"], saved.state_dict()["net.0.weight"])  # as it was at step 2
     train = QueryTable.load(out / "queries_train.safetensors")
     assert train.tasks == TRAIN_TASKS and len(train) == 3 * 40 and (train.rows == run.train_queries.rows).all()
     adapt, heldout = QueryTable.load(out / "queries_valid_adapt.safetensors"), QueryTable.load(out / "queries_valid_heldout.safetensors")
@@ -150,6 +155,8 @@ def test_resume_after_a_kill_equals_an_uninterrupted_run(overrides, dataset_root
         lrs, _ = load_safetensors(tmp_path / "killed" / "inner_lrs.safetensors", INNER_LRS_SCHEMA)
         assert sorted(lrs) == sorted(name for name, _ in resumed.model.named_parameters())
         assert torch.equal(lrs["net.0.weight"], resumed.learner.inner_lrs[0].detach())
+        step_lrs, _ = load_safetensors(tmp_path / "killed" / "inits" / "step-000006" / "inner_lrs.safetensors", INNER_LRS_SCHEMA)
+        assert torch.equal(step_lrs["net.0.weight"], lrs["net.0.weight"])  # beside its step's init, where adapt reads them
 
     longer = pretrain_reward_model(_config(dataset_root, tmp_path / "killed", outer_steps=7, **overrides))  # may grow
     assert len(_rows(tmp_path / "killed" / "log.csv")) == 7 and longer.history[:6] == resumed.history

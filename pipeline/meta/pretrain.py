@@ -20,6 +20,8 @@ step) is one outer step. Files in ``out``::
     logs/scalars/                       the CSVLogger's files, one per metric (train/*, val/*, time/step_s)
     reward_ensemble.safetensors         the meta-init (RewardEnsemble.save), for the adaptation stage
     inner_lrs.safetensors               the learned inner step sizes (learn_inner_lr only)
+    inits/step-NNNNNN/                  both as they were at each checkpoint's step: the outer steps a user picks
+                                        from valid.csv's curve (``adapt init=<out>/inits/step-000300/reward_ensemble.safetensors``)
     log.csv                             per outer step: train/pre_adaptation/* and train/post_adaptation/*
     valid.csv                           per validation: val/pre_adaptation/* and val/post_adaptation/* (means over
                                         the valid tasks), then val/<task>/{pre,post}_adaptation/accuracy per task
@@ -69,7 +71,7 @@ if TYPE_CHECKING:
 __all__ = ["PretrainRun", "INNER_LRS_SCHEMA", "MetaBatchCollector", "load_inner_lrs", "make_pretrain_trainer", "meta_training_tasks", "preflight", "pretrain_reward_model"]
 
 INNER_LRS_SCHEMA = "rewardpipe.inner_lrs.v1"
-MODEL, INNER_LRS = "reward_ensemble.safetensors", "inner_lrs.safetensors"
+MODEL, INNER_LRS, INITS = "reward_ensemble.safetensors", "inner_lrs.safetensors", "inits"
 LOG, VALID_LOG = "log.csv", "valid.csv"
 TRAIN_QUERIES, ADAPT_QUERIES, HELDOUT_QUERIES = (
     "queries_train.safetensors", "queries_valid_adapt.safetensors", "queries_valid_heldout.safetensors")
@@ -207,12 +209,19 @@ def _validate(learner: MetaLearner, valid_pairs: dict[str, list[TensorDictBase]]
     return row
 
 
-def _write_outputs(out: Path, learner: MetaLearner, logger: CSVLogger, valid_columns: tuple[str, ...]) -> None:
-    """The meta-init (and learned step sizes) and the wide log.csv / valid.csv tables."""
-    learner.reward_model.save(out / MODEL)
+def _save_init(directory: Path, learner: MetaLearner) -> None:
+    """The meta-init (and learned step sizes) in ``directory``: what ``adapt init=`` and :func:`load_inner_lrs` read."""
+    directory.mkdir(parents=True, exist_ok=True)
+    learner.reward_model.save(directory / MODEL)
     if len(learner.inner_lrs):
         names = [name for name, _ in learner.reward_model.named_parameters()]
-        save_safetensors(out / INNER_LRS, dict(zip(names, learner.inner_lrs)), {"schema": INNER_LRS_SCHEMA})
+        save_safetensors(directory / INNER_LRS, dict(zip(names, learner.inner_lrs)), {"schema": INNER_LRS_SCHEMA})
+
+
+def _write_outputs(out: Path, learner: MetaLearner, logger: CSVLogger, valid_columns: tuple[str, ...], step: int) -> None:
+    """The meta-init, newest and as of ``step`` (``inits/``), and the wide log.csv / valid.csv tables."""
+    _save_init(out, learner)
+    _save_init(out / INITS / f"step-{step:06d}", learner)
     write_csv_atomic(out / LOG, logged_rows(logger, _LOG_COLUMNS), _LOG_COLUMNS)
     write_csv_atomic(out / VALID_LOG, logged_rows(logger, valid_columns), valid_columns)
 
@@ -288,7 +297,7 @@ def make_pretrain_trainer(cfg: PretrainConfig, learner: MetaLearner, collector: 
     def write_outputs(batch) -> None:
         on_bar.clear()
         if trainer.collected_frames % cfg.checkpoint_every == 0 or trainer.collected_frames == cfg.outer_steps:
-            _write_outputs(out, learner, trainer.logger, _valid_columns(valid_pairs))
+            _write_outputs(out, learner, trainer.logger, _valid_columns(valid_pairs), trainer.collected_frames)
 
     trainer.register_op("pre_optim_steps", start_clock)
     trainer.register_op("post_optim_complete_log", log_step)
@@ -346,7 +355,7 @@ def pretrain_reward_model(cfg: PretrainConfig) -> PretrainRun:
             trainer.train()
     # A kill between the checkpoint and the files, or a stop by signal, leaves them behind: catch up.
     valid_columns = _valid_columns(valid_pairs)
-    _write_outputs(out, learner, trainer.logger, valid_columns)
+    _write_outputs(out, learner, trainer.logger, valid_columns, trainer.collected_frames)
     return PretrainRun(learner, train_queries, logged_rows(trainer.logger, _LOG_COLUMNS),
                        logged_rows(trainer.logger, valid_columns))
 
