@@ -23,11 +23,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pipeline.io import write_csv_atomic  # noqa: E402
-from pipeline.meta.report import init_label, load_adapt_results  # noqa: E402
+from pipeline.meta.report import RECIPE_KEYS, adapt_recipe, init_label, load_adapt_results  # noqa: E402
 
-RECIPE = ("optimizer", "lr", "steps", "weight_decay", "adapt_layers", "learned_lr")
+RECIPE = tuple(RECIPE_KEYS)
 CELL = ("task", "num_queries", "seed")
-RECIPE_DEFAULTS = {"adapt_layers": "all", "learned_lr": False}  # what runs from before these keys did
 
 
 def recipe_rows(results: list[dict], metric: str) -> list[dict]:
@@ -35,8 +34,7 @@ def recipe_rows(results: list[dict], metric: str) -> list[dict]:
     runs = defaultdict(dict)  # (init, recipe) -> {cell: accuracy}
     for result in results:
         init = init_label(result["init"])  # the recipe, optimiser included, is the row's other half
-        recipe = {**RECIPE_DEFAULTS, **result}
-        runs[init, tuple(recipe[key] for key in RECIPE)][tuple(result[key] for key in CELL)] = result[metric]
+        runs[init, tuple(adapt_recipe(result).values())][tuple(result[key] for key in CELL)] = result[metric]
     rows = []
     for init in sorted({init for init, _ in runs}):
         recipes = {recipe: cells for (name, recipe), cells in runs.items() if name == init}

@@ -8,7 +8,7 @@
 #    - scratch-adam: fresh weights, the strong recipe STRONG (chosen by scripts/select_adaptation.sh on held-out
 #      goals of training tasks, never on the test tasks: runs/select/recipes.csv);
 #    - each meta-init with the report's adaptation, and with INIT_RECIPE (chosen the same way) as <algorithm>-selected
-#      where that differs;
+#      where that differs (plot-adapt names an init by its recipe: maml, maml-10steps, maml-lr0.1-last);
 # 3. held-out accuracy against K per init and prior (mean ± std over seeds), and the queries saved.
 # Every step resumes: pretrain from its checkpoint; adaptation per (init, task, seed) cell, whose sweep over K and prior
 # is skipped once it has finished (a cell killed half-way is redone: same seed, same pairs, same result.json).

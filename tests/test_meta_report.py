@@ -40,7 +40,12 @@ def adapt_runs(tmp_path):
 def test_init_labels_name_the_pretrain_algorithm_or_folder(adapt_runs):
     assert init_label("scratch") == "scratch" and init_label("scratch", "adam") == "scratch-adam"
     assert init_label(str(adapt_runs / "pretrain" / "maml" / "reward_ensemble.safetensors")) == "maml"
-    assert init_label(str(adapt_runs / "pretrain" / "maml" / "reward_ensemble.safetensors"), "sgd", "last") == "maml-last"
+    maml = str(adapt_runs / "pretrain" / "maml" / "reward_ensemble.safetensors")
+    assert init_label(maml, "sgd", "last") == "maml-last"
+    # an SGD recipe is named by how it differs from the report's 75 steps at 0.01; Adam keeps its one name
+    assert init_label(maml, steps=10) == "maml-10steps" and init_label(maml, lr=0.1, adapt_layers="last") == "maml-lr0.1-last"
+    assert init_label(maml, learned_lr=True, lr=0.5) == "maml-learned-lr" and init_label(maml, weight_decay=0.01) == "maml-wd0.01"
+    assert init_label("scratch", "adam", lr=0.003, steps=300) == "scratch-adam"
     assert init_label(str(adapt_runs / "pretrain" / "reptile" / "reward_ensemble.safetensors")) == "reptile"  # folder name
     excluding = adapt_runs / "pretrain" / "maml-no-twins"
     excluding.mkdir()
@@ -54,6 +59,24 @@ def test_points_are_means_and_stds_over_seeds(adapt_runs):
         ("maml", 10, 3), ("maml", 100, 3), ("reptile", 10, 3), ("reptile", 100, 3), ("scratch", 10, 3), ("scratch", 100, 3)]
     scratch_10 = points[4]
     assert scratch_10.mean == pytest.approx(0.52) and scratch_10.std == pytest.approx(math.sqrt(0.0008 / 3))
+
+
+def test_two_recipes_of_an_init_are_told_apart_or_refused(adapt_runs):
+    """10 SGD steps beside the report's 75 get a label of their own; two Adam recipes under one label are refused."""
+    runs = adapt_runs / "runs" / "adapt" / "drawer-open-v3"
+    maml = json.loads((runs / "maml-K10-seed0" / "result.json").read_text())
+    for seed in range(3):
+        out = runs / f"maml-10steps-K10-seed{seed}"
+        out.mkdir()
+        (out / "result.json").write_text(json.dumps({**maml, "seed": seed, "steps": 10, METRIC: 0.9}))
+    points = {(p.init, p.num_queries): p for p in adapt_points(load_adapt_results(str(runs), METRIC), METRIC)}
+    assert points["maml", 10].mean == pytest.approx(0.62) and points["maml-10steps", 10].mean == pytest.approx(0.9)
+    for seed, lr in ((0, 0.001), (1, 0.003)):
+        out = runs / f"scratch-adam-K10-seed{seed}"
+        out.mkdir()
+        (out / "result.json").write_text(json.dumps({**maml, "init": "scratch", "seed": seed, "optimizer": "adam", "lr": lr}))
+    with pytest.raises(ValueError, match=r"^scratch-adam on drawer-open-v3 at K=10 covers two recipes.*'lr': 0.001.*'lr': 0.003"):
+        adapt_points(load_adapt_results(str(runs), METRIC), METRIC)
 
 
 def test_queries_needed_interpolates_on_log_k():

@@ -32,7 +32,7 @@ from matplotlib.figure import Figure
 from pipeline.io import read_config_yaml, write_bytes_atomic, write_csv_atomic
 from pipeline.runs import RUN_CONFIG
 
-__all__ = ["AdaptPoint", "init_label", "load_adapt_results", "adapt_points", "queries_needed", "queries_saved_rows",
+__all__ = ["AdaptPoint", "RECIPE_KEYS", "adapt_recipe", "init_label", "load_adapt_results", "adapt_points", "queries_needed", "queries_saved_rows",
            "report_adaptation", "preflight"]
 
 RESULT = "result.json"
@@ -53,12 +53,30 @@ class AdaptPoint:
     seeds: int
 
 
-def init_label(init: str, optimizer: str = "sgd", adapt_layers: str = "all") -> str:
+REPORT_LR, REPORT_STEPS = 0.01, 75  # the report's adaptation (configs/adapt.yaml): an SGD recipe is named by how it differs
+RECIPE_KEYS = {"optimizer": "sgd", "lr": REPORT_LR, "steps": REPORT_STEPS, "weight_decay": 0.0, "adapt_layers": "all",
+               "learned_lr": False}  # what an adapt run's result.json holds of its recipe; defaults: runs from before a key
+
+
+def adapt_recipe(result: dict) -> dict:
+    """The recipe (:data:`RECIPE_KEYS`) an adapt run's ``result.json`` was adapted with."""
+    return {key: result.get(key, default) for key, default in RECIPE_KEYS.items()}
+
+
+def init_label(init: str, optimizer: str = "sgd", adapt_layers: str = "all", lr: float = REPORT_LR,
+               steps: int = REPORT_STEPS, learned_lr: bool = False, weight_decay: float = 0.0) -> str:
     """``scratch``, the pretrain run's ``algorithm`` (its ``config.yaml`` beside the checkpoint) with the training
-    tasks it left out (``maml-without-drawer-close-door-open``), or the checkpoint's folder; ``-adam`` appended when
-    the run adapted with Adam (``scratch-adam``: the strong from-scratch baseline), ``-last`` when it adapted the
-    output layer alone (``maml-last``)."""
-    suffix = ("" if optimizer == "sgd" else f"-{optimizer}") + ("" if adapt_layers == "all" else f"-{adapt_layers}")
+    tasks it left out (``maml-without-drawer-close-door-open``), or the checkpoint's folder; then the recipe where it
+    is not the report's 75 SGD steps at 0.01: ``-adam`` (Adam's own lr and steps: ``scratch-adam``, the strong
+    from-scratch baseline), for SGD ``-lr<lr>``, ``-<steps>steps`` (``maml-10steps``) or ``-learned-lr`` (a Meta-SGD
+    init's step sizes), ``-wd<weight decay>`` where it has one, and ``-last`` when it adapted the output layer alone
+    (``maml-lr0.1-last``)."""
+    if optimizer != "sgd":
+        suffix = f"-{optimizer}"
+    else:
+        suffix = ("-learned-lr" if learned_lr else "" if lr == REPORT_LR else f"-lr{lr:g}") + \
+                 ("" if steps == REPORT_STEPS else f"-{steps}steps")
+    suffix += ("" if weight_decay == 0 else f"-wd{weight_decay:g}") + ("" if adapt_layers == "all" else f"-{adapt_layers}")
     if init == "scratch":
         return init + suffix
     config = Path(init).parent / RUN_CONFIG
@@ -91,7 +109,7 @@ def load_adapt_results(runs_glob: str, metric: str) -> list[dict]:
         if missing:
             raise ValueError(f"{path} has no {', '.join(missing)}; known metrics: "
                              f"{', '.join(key for key in result if key.startswith(('pre_', 'post_')))}")
-        results.append({**result, "init_label": init_label(result["init"], result.get("optimizer", "sgd"), result.get("adapt_layers", "all")),
+        results.append({**result, "init_label": init_label(result["init"], **adapt_recipe(result)),
                         "path": str(path.parent)})
     return results
 
@@ -99,9 +117,14 @@ def load_adapt_results(runs_glob: str, metric: str) -> list[dict]:
 def adapt_points(results: Sequence[dict], metric: str) -> list[AdaptPoint]:
     """The mean ± std over seeds of ``metric`` per (task, prior, method, init, K), sorted by those keys."""
     groups: dict[tuple, list[float]] = {}
+    recipes: dict[tuple, tuple] = {}
     for result in results:
         key = (result["task"], result["prior"], result["method"], result["init_label"], int(result["num_queries"]))
         groups.setdefault(key, []).append(float(result[metric]))
+        recipe = tuple(adapt_recipe(result).items())
+        if recipes.setdefault(key, recipe) != recipe:  # a label must name one recipe, or its seeds would mix two
+            raise ValueError(f"{result['init_label']} on {key[0]} at K={key[4]} covers two recipes, {dict(recipes[key])} "
+                             f"and {dict(recipe)} ({result['path']}); keep one recipe per init under runs_glob")
     return [AdaptPoint(*key, float(np.mean(values)), float(np.std(values)), len(values)) for key, values in sorted(groups.items())]
 
 
