@@ -32,8 +32,8 @@ from matplotlib.figure import Figure
 from pipeline.io import read_config_yaml, write_bytes_atomic, write_csv_atomic
 from pipeline.runs import RUN_CONFIG
 
-__all__ = ["AdaptPoint", "RECIPE_KEYS", "adapt_recipe", "init_label", "load_adapt_results", "adapt_points", "queries_needed", "queries_saved_rows",
-           "report_adaptation", "preflight"]
+__all__ = ["AdaptPoint", "RECIPE_KEYS", "adapt_recipe", "init_label", "load_adapt_results", "adapt_points", "queries_needed",
+           "queries_saved_rows", "report_adaptation", "preflight"]
 
 RESULT = "result.json"
 _KEYS = ("task", "init", "method", "num_queries", "prior", "seed")
