@@ -136,17 +136,22 @@ def _run_plot(cfg) -> None:
 
 
 def _run_plot_adapt(cfg) -> None:
-    from pipeline.meta.report import load_adapt_results, report_adaptation
+    from pipeline.meta.report import load_adapt_results, report_adaptation, targets_met
 
     results = load_adapt_results(cfg.runs_glob, cfg.metric)
-    files, table, saved = report_adaptation(results, cfg.out, cfg.metric, cfg.reference)
+    files, table, saved, targets = report_adaptation(results, cfg.out, cfg.metric, cfg.reference)
     for row in saved:
         needed = ("does not reach it within its Ks" if row["init_K_needed"] is None else
                   f"reaches it at K{'<=' if row['at_most'] else '='}{row['init_K_needed']:g}")
         print(f"{row['task']} prior {row['prior']} {row['method']}: {cfg.reference} has {row[f'{cfg.reference}_accuracy']:.3f} "
               f"at K={row[f'{cfg.reference}_K']}, {row['init']} {needed}")
-    print(f"{len(results)} adapt run(s), {len(table)} points: {len(files) - 2} figure files, table.csv and "
-          f"queries_saved.csv in {cfg.out}")
+    for target, by_task in targets_met(targets).items():
+        met = [task for task, row in by_task.items() if row["met"]]
+        margins = ", ".join(f"{task} {row['init']} {row['margin']:+.3f}" for task, row in by_task.items())
+        print(f"target '{target}' against {cfg.reference}: met on {len(met)} of {len(by_task)} task(s) "
+              f"(best init's margin: {margins})")
+    print(f"{len(results)} adapt run(s), {len(table)} points: {len(files) - 3} figure files, table.csv, "
+          f"queries_saved.csv and targets.csv in {cfg.out}")
 
 
 #: sub-command -> the job it runs on its checked config.

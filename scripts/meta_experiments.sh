@@ -70,6 +70,6 @@ for task in ${TASKS//,/ }; do
 done
 
 # 3. Figures 3-8: <task>_<prior>_<method>.png/.pdf, table.csv, queries_saved.csv (queries saved against the strong
-#    baseline), and each init's accuracy before adaptation
+#    baseline), targets.csv (issue 15's targets, met or not, and by how much), and each init's accuracy before adaptation
 $RP plot-adapt "runs_glob=$OUT/adapt/**" reference=scratch-adam out=$OUT/figures
 $RP plot-adapt "runs_glob=$OUT/adapt/**" reference=scratch-adam metric=pre_adaptation/accuracy out=$OUT/figures-before

@@ -6,7 +6,8 @@ import math
 import pytest
 
 from pipeline.cli import main
-from pipeline.meta.report import adapt_points, init_label, load_adapt_results, queries_needed, report_adaptation
+from pipeline.meta.report import (AdaptPoint, QueryTarget, adapt_points, init_label, load_adapt_results, queries_needed,
+                                  report_adaptation, target_rows, targets_met)
 
 METRIC = "post_adaptation/accuracy"
 # (init folder, K) -> accuracy per seed 0, 1, 2
@@ -89,9 +90,10 @@ def test_queries_needed_interpolates_on_log_k():
 
 def test_report_writes_figures_and_tables_and_queries_saved(adapt_runs):
     results = load_adapt_results(str(adapt_runs / "runs" / "adapt" / "**"), METRIC)
-    files, table, saved = report_adaptation(results, adapt_runs / "figures", METRIC)
+    files, table, saved, targets = report_adaptation(results, adapt_runs / "figures", METRIC)
     assert sorted(path.name for path in files) == ["drawer-open-v3_none_disagreement.pdf", "drawer-open-v3_none_disagreement.png",
-                                                  "queries_saved.csv", "table.csv"]
+                                                  "queries_saved.csv", "table.csv", "targets.csv"]
+    assert targets == []  # the issue's targets need K = 25 and 200 and prior data, which these runs lack
     assert all(path.stat().st_size > 1000 for path in files if path.suffix in (".png", ".pdf"))
     assert len(table) == 6 and table[0]["K"] == 10 and table[0][f"{METRIC}_mean"] == 0.62
     rows = {(row["init"], row["scratch_K"]): row for row in saved}
@@ -104,13 +106,42 @@ def test_report_writes_figures_and_tables_and_queries_saved(adapt_runs):
         assert len(list(csv.DictReader(file))) == 4
 
 
+def _points(task, prior, init, means):
+    """A curve of AdaptPoints: {K: per-seed values}."""
+    return [AdaptPoint(task, prior, "disagreement", init, k, float(sum(v) / len(v)), 0.0, len(v), tuple(v))
+            for k, v in means.items()]
+
+
+def test_targets_compare_few_queries_with_the_reference_at_many_and_at_every_k():
+    points = (_points("door-close-v3", "none", "scratch-adam", {10: (0.6, 0.62), 25: (0.7, 0.72), 100: (0.8, 0.82)})
+              + _points("door-close-v3", "none", "scratch", {25: (0.9, 0.9), 100: (0.95, 0.95)})   # never a meta-init
+              + _points("door-close-v3", "none", "maml", {10: (0.85, 0.87), 25: (0.83, 0.85), 100: (0.84, 0.86)})
+              # above the reference's K=100 at 25 but below it at K=100 itself
+              + _points("door-close-v3", "none", "reptile", {10: (0.7, 0.7), 25: (0.9, 0.9), 100: (0.7, 0.7)})
+              + _points("door-close-v3", "reweighted", "maml", {10: (0.78, 0.8)}))
+    target = QueryTarget("25 reach 100", "none", 25, "none", 100, every_k=True)
+    prior = QueryTarget("prior 10 reach 100", "reweighted", 10, "none", 100)
+    rows = {(row["target"], row["init"]): row for row in target_rows(points, "scratch-adam", [target, prior])}
+    assert sorted(rows) == [("25 reach 100", "maml"), ("25 reach 100", "reptile"), ("prior 10 reach 100", "maml")]
+    maml = rows["25 reach 100", "maml"]
+    assert (maml["init_mean"], maml["reference_mean"], maml["margin"], maml["lowest_margin_over_k"]) == (0.84, 0.81, 0.03, 0.04)
+    assert maml["met"] and maml["seeds"] == 2 and maml["p_welch"] == pytest.approx(0.168, abs=0.001)  # t = 2.12, 2 dof
+    reptile = rows["25 reach 100", "reptile"]
+    assert reptile["margin"] == 0.09 and reptile["lowest_margin_over_k"] == -0.11 and not reptile["met"]
+    assert rows["prior 10 reach 100", "maml"]["margin"] == -0.02 and not rows["prior 10 reach 100", "maml"]["met"]
+    assert rows["prior 10 reach 100", "maml"]["lowest_margin_over_k"] is None
+    # the best init per task is one that meets the target, though reptile's margin there is larger
+    best = targets_met(list(rows.values()))
+    assert best["25 reach 100"]["door-close-v3"]["init"] == "maml" and not best["prior 10 reach 100"]["door-close-v3"]["met"]
+
+
 def test_plot_adapt_command(adapt_runs, monkeypatch, capsys):
     monkeypatch.chdir(adapt_runs)
     assert main(["plot-adapt", "runs_glob=runs/adapt/**", "out=figures/adapt"]) == 0
     out = capsys.readouterr().out
     assert "drawer-open-v3 prior none disagreement: scratch has 0.720 at K=100, maml reaches it at K=31.6" in out
     assert "scratch has 0.520 at K=10, reptile reaches it at K<=10" in out
-    assert "18 adapt run(s), 6 points: 2 figure files, table.csv and queries_saved.csv in figures/adapt" in out
+    assert "18 adapt run(s), 6 points: 2 figure files, table.csv, queries_saved.csv and targets.csv in figures/adapt" in out
     assert (adapt_runs / "figures" / "adapt" / "drawer-open-v3_none_disagreement.png").exists()
 
 

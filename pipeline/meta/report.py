@@ -15,6 +15,9 @@ log K between the Ks it was run at, first reaches it. ``queries_saved`` is the r
 minus that K. Where the init is at or above the target already at its smallest K, the K
 needed is only known to be at most that K (``at_most: true``, saved queries a lower bound);
 where it never reaches the target within its Ks, the K needed is empty.
+
+``targets.csv`` checks issue 15's claims (:data:`QUERY_TARGETS`) per (task, method, init): the init's mean at a few
+queries against the reference's at many, the margin, Welch's p over their seeds, and whether it is met.
 """
 from __future__ import annotations
 
@@ -30,10 +33,11 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from pipeline.io import read_config_yaml, write_bytes_atomic, write_csv_atomic
+from pipeline.plot import welch_p
 from pipeline.runs import RUN_CONFIG
 
-__all__ = ["AdaptPoint", "RECIPE_KEYS", "adapt_recipe", "init_label", "load_adapt_results", "adapt_points", "queries_needed",
-           "queries_saved_rows", "report_adaptation", "preflight"]
+__all__ = ["AdaptPoint", "QueryTarget", "QUERY_TARGETS", "RECIPE_KEYS", "adapt_recipe", "init_label", "load_adapt_results", "adapt_points", "queries_needed",
+           "queries_saved_rows", "target_rows", "targets_met", "report_adaptation", "preflight"]
 
 RESULT = "result.json"
 _KEYS = ("task", "init", "method", "num_queries", "prior", "seed")
@@ -51,6 +55,27 @@ class AdaptPoint:
     mean: float
     std: float
     seeds: int
+    values: tuple[float, ...] = ()  # per seed, for significance tests
+
+
+@dataclass(frozen=True)
+class QueryTarget:
+    """A claim on a meta-init: its mean at ``init_k`` queries (prior ``init_prior``) is at or above the reference's at
+    ``reference_k`` (prior ``reference_prior``); with ``every_k``, also at or above it at every K both were run at."""
+
+    name: str
+    init_prior: str
+    init_k: int
+    reference_prior: str
+    reference_k: int
+    every_k: bool = False
+
+
+QUERY_TARGETS = (  # issue 15's targets; the reference is the strong from-scratch baseline
+    QueryTarget("25 queries reach the reference's 100", "none", 25, "none", 100, every_k=True),
+    QueryTarget("prior data: 10 queries reach the reference's 200", "reweighted", 10, "none", 200),
+    QueryTarget("prior data: 10 queries reach the reference's 200 with the same prior data", "reweighted", 10, "reweighted", 200),
+)
 
 
 REPORT_LR, REPORT_STEPS = 0.01, 75  # the report's adaptation (configs/adapt.yaml): an SGD recipe is named by how it differs
@@ -125,7 +150,8 @@ def adapt_points(results: Sequence[dict], metric: str) -> list[AdaptPoint]:
         if recipes.setdefault(key, recipe) != recipe:  # a label must name one recipe, or its seeds would mix two
             raise ValueError(f"{result['init_label']} on {key[0]} at K={key[4]} covers two recipes, {dict(recipes[key])} "
                              f"and {dict(recipe)} ({result['path']}); keep one recipe per init under runs_glob")
-    return [AdaptPoint(*key, float(np.mean(values)), float(np.std(values)), len(values)) for key, values in sorted(groups.items())]
+    return [AdaptPoint(*key, float(np.mean(values)), float(np.std(values)), len(values), tuple(values))
+            for key, values in sorted(groups.items())]
 
 
 def queries_needed(ks: Sequence[int], means: Sequence[float], target: float) -> tuple[float | None, bool]:
@@ -172,6 +198,46 @@ def queries_saved_rows(points: Sequence[AdaptPoint], reference: str = "scratch")
     return rows
 
 
+def target_rows(points: Sequence[AdaptPoint], reference: str, targets: Sequence[QueryTarget] = QUERY_TARGETS) -> list[dict]:
+    """Per target, (task, method) and init (not ``reference`` nor another from-scratch one), where both points exist:
+    the two means, the init's margin over the reference, Welch's p over their seeds, and whether it is met."""
+    curves: dict[tuple, dict[int, AdaptPoint]] = {}
+    for point in points:
+        curves.setdefault((point.task, point.prior, point.method, point.init), {})[point.num_queries] = point
+    rows = []
+    for target in targets:
+        for (task, prior, method, init), curve in sorted(curves.items()):
+            base_curve = curves.get((task, target.reference_prior, method, reference), {})
+            if prior != target.init_prior or init.startswith("scratch") or target.init_k not in curve \
+                    or target.reference_k not in base_curve:
+                continue
+            point, base = curve[target.init_k], base_curve[target.reference_k]
+            lowest = None
+            if target.every_k:  # the init against the reference at every K both were run at, with the init's prior
+                same_prior = curves.get((task, prior, method, reference), {})
+                lowest = round(min(curve[k].mean - same_prior[k].mean for k in curve.keys() & same_prior.keys()), 4)
+            rows.append({"target": target.name, "task": task, "method": method, "init": init,
+                         "init_mean": round(point.mean, 4), "reference_mean": round(base.mean, 4),
+                         "margin": round(point.mean - base.mean, 4), "p_welch": _rounded(welch_p(point.values, base.values)),
+                         "lowest_margin_over_k": lowest, "seeds": min(point.seeds, base.seeds),
+                         "met": point.mean >= base.mean and (lowest is None or lowest >= 0)})
+    return rows
+
+
+def _rounded(value: float | None) -> float | None:
+    return None if value is None else round(value, 4)
+
+
+def targets_met(rows: Sequence[dict]) -> dict[str, dict[str, dict]]:
+    """Per target and task, the best meta-init's row there: one that meets the target, then the largest margin."""
+    best: dict[str, dict[str, dict]] = {}
+    for row in rows:
+        held = best.setdefault(row["target"], {}).get(row["task"])
+        if held is None or (row["met"], row["margin"]) > (held["met"], held["margin"]):
+            best[row["target"]][row["task"]] = row
+    return best
+
+
 def _figure(points: Sequence[AdaptPoint], metric: str, title: str) -> Figure:
     figure = Figure(figsize=(5, 3.6), layout="constrained")
     ax = figure.subplots()
@@ -193,8 +259,9 @@ def _figure(points: Sequence[AdaptPoint], metric: str, title: str) -> Figure:
 
 
 def report_adaptation(results: Sequence[dict], out: str | Path, metric: str = "post_adaptation/accuracy",
-                      reference: str = "scratch") -> tuple[list[Path], list[dict], list[dict]]:
-    """Figures per (task, prior, method), ``table.csv`` and ``queries_saved.csv`` in ``out``; returns the files and both tables."""
+                      reference: str = "scratch") -> tuple[list[Path], list[dict], list[dict], list[dict]]:
+    """Figures per (task, prior, method), ``table.csv``, ``queries_saved.csv`` and ``targets.csv`` in ``out``; returns
+    the files, the table, the queries saved and the target rows."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     points = adapt_points(results, metric)
@@ -211,9 +278,11 @@ def report_adaptation(results: Sequence[dict], out: str | Path, metric: str = "p
     table = [{"task": p.task, "prior": p.prior, "method": p.method, "init": p.init, "K": p.num_queries,
               f"{metric}_mean": round(p.mean, 4), f"{metric}_std": round(p.std, 4), "seeds": p.seeds} for p in points]
     saved = queries_saved_rows(points, reference)
-    write_csv_atomic(out / "table.csv", table)
-    write_csv_atomic(out / "queries_saved.csv", saved)
-    return files + [out / "table.csv", out / "queries_saved.csv"], table, saved
+    targets = target_rows(points, reference)
+    tables = {"table.csv": table, "queries_saved.csv": saved, "targets.csv": targets}
+    for name, rows in tables.items():
+        write_csv_atomic(out / name, rows)
+    return files + [out / name for name in tables], table, saved, targets
 
 
 def preflight(cfg) -> None:
