@@ -8,7 +8,7 @@ defaults:
 runs_glob: runs/adapt/**  # folders of rewardpipe adapt runs (** recurses); every result.json found is one run
 metric: post_adaptation/accuracy   # the result.json key drawn against K (post_adaptation/preference_nll, ...)
 reference: scratch        # the init whose accuracy at each K the others must reach (queries_saved.csv)
-out: figures/adapt        # <task>_<prior>_<method>.png and .pdf, table.csv, queries_saved.csv, targets.csv (replaced atomically), hydra/
+out: figures/adapt        # <task>_<prior>_<method>.png and .pdf, table.csv, table.md, queries_saved.csv, targets.csv (replaced atomically), hydra/
 
 hydra:
   job:

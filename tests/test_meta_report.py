@@ -92,7 +92,7 @@ def test_report_writes_figures_and_tables_and_queries_saved(adapt_runs):
     results = load_adapt_results(str(adapt_runs / "runs" / "adapt" / "**"), METRIC)
     files, table, saved, targets = report_adaptation(results, adapt_runs / "figures", METRIC)
     assert sorted(path.name for path in files) == ["drawer-open-v3_none_disagreement.pdf", "drawer-open-v3_none_disagreement.png",
-                                                  "queries_saved.csv", "table.csv", "targets.csv"]
+                                                  "queries_saved.csv", "table.csv", "table.md", "targets.csv"]
     assert targets == []  # the targets need K = 25 and 200 and prior data, which these runs lack
     assert all(path.stat().st_size > 1000 for path in files if path.suffix in (".png", ".pdf"))
     assert len(table) == 6 and table[0]["K"] == 10 and table[0][f"{METRIC}_mean"] == 0.62
@@ -102,6 +102,10 @@ def test_report_writes_figures_and_tables_and_queries_saved(adapt_runs):
     assert rows["maml", 100]["queries_saved"] == pytest.approx(68.4)
     assert rows["maml", 10]["at_most"] and rows["maml", 10]["init_K_needed"] == 10  # above scratch's 0.52 already
     assert rows["reptile", 100]["at_most"] and rows["reptile", 100]["queries_saved"] == 90
+    markdown = (adapt_runs / "figures" / "table.md").read_text().splitlines()
+    assert markdown[:4] == ["drawer-open-v3, disagreement queries:", "", "| prior | init | seeds | K=10 | K=100 |", "|---|---|---|---|---|"]
+    assert markdown[4:] == ["| none | maml | 3 | 0.620 ± 0.000 | 0.820 ± 0.000 |", "| none | reptile | 3 | 0.750 ± 0.000 | 0.800 ± 0.000 |",
+                            "| none | scratch | 3 | 0.520 ± 0.016 | 0.720 ± 0.016 |"]  # numpy's std, ddof = 0
     with open(adapt_runs / "figures" / "queries_saved.csv") as file:
         assert len(list(csv.DictReader(file))) == 4
 
@@ -141,7 +145,7 @@ def test_plot_adapt_command(adapt_runs, monkeypatch, capsys):
     out = capsys.readouterr().out
     assert "drawer-open-v3 prior none disagreement: scratch has 0.720 at K=100, maml reaches it at K=31.6" in out
     assert "scratch has 0.520 at K=10, reptile reaches it at K<=10" in out
-    assert "18 adapt run(s), 6 points: 2 figure files, table.csv, queries_saved.csv and targets.csv in figures/adapt" in out
+    assert "18 adapt run(s), 6 points: 2 figure files, table.csv, queries_saved.csv, targets.csv and table.md in figures/adapt" in out
     assert (adapt_runs / "figures" / "adapt" / "drawer-open-v3_none_disagreement.png").exists()
 
 

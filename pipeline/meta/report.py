@@ -16,6 +16,7 @@ minus that K. Where the init is at or above the target already at its smallest K
 needed is only known to be at most that K (``at_most: true``, saved queries a lower bound);
 where it never reaches the target within its Ks, the K needed is empty.
 
+``table.md`` holds the same points as one markdown table per task (init and prior against K, mean ± std).
 ``targets.csv`` checks issue 15's claims (:data:`QUERY_TARGETS`) per (task, method, init): the init's mean at a few
 queries against the reference's at many, the margin, Welch's p over their seeds, and whether it is met.
 """
@@ -37,7 +38,7 @@ from pipeline.plot import welch_p
 from pipeline.runs import RUN_CONFIG
 
 __all__ = ["AdaptPoint", "QueryTarget", "QUERY_TARGETS", "RECIPE_KEYS", "adapt_recipe", "init_label", "load_adapt_results", "adapt_points", "queries_needed",
-           "queries_saved_rows", "target_rows", "targets_met", "report_adaptation", "preflight"]
+           "queries_saved_rows", "target_rows", "targets_met", "markdown_tables", "report_adaptation", "preflight"]
 
 RESULT = "result.json"
 _KEYS = ("task", "init", "method", "num_queries", "prior", "seed")
@@ -238,6 +239,24 @@ def targets_met(rows: Sequence[dict]) -> dict[str, dict[str, dict]]:
     return best
 
 
+def markdown_tables(points: Sequence[AdaptPoint], digits: int = 3) -> str:
+    """One markdown table per (task, method): a row per (prior, init), a column per K, cells ``mean ± std``."""
+    rows: dict[tuple, dict[tuple, dict[int, AdaptPoint]]] = {}
+    for point in points:
+        rows.setdefault((point.task, point.method), {}).setdefault((point.prior, point.init), {})[point.num_queries] = point
+    tables = []
+    for (task, method), curves in sorted(rows.items()):
+        ks = sorted({k for curve in curves.values() for k in curve})
+        lines = [f"{task}, {method} queries:", "", "| prior | init | seeds | " + " | ".join(f"K={k}" for k in ks) + " |",
+                 "|---|---|---|" + "---|" * len(ks)]
+        for (prior, init), curve in sorted(curves.items()):
+            cells = [f"{curve[k].mean:.{digits}f} ± {curve[k].std:.{digits}f}" if k in curve else "-" for k in ks]
+            seeds = min(point.seeds for point in curve.values())
+            lines.append(f"| {prior} | {init} | {seeds} | " + " | ".join(cells) + " |")
+        tables.append("\n".join(lines))
+    return "\n\n".join(tables) + "\n"
+
+
 def _figure(points: Sequence[AdaptPoint], metric: str, title: str) -> Figure:
     figure = Figure(figsize=(5, 3.6), layout="constrained")
     ax = figure.subplots()
@@ -260,7 +279,7 @@ def _figure(points: Sequence[AdaptPoint], metric: str, title: str) -> Figure:
 
 def report_adaptation(results: Sequence[dict], out: str | Path, metric: str = "post_adaptation/accuracy",
                       reference: str = "scratch") -> tuple[list[Path], list[dict], list[dict], list[dict]]:
-    """Figures per (task, prior, method), ``table.csv``, ``queries_saved.csv`` and ``targets.csv`` in ``out``; returns
+    """Figures per (task, prior, method), ``table.csv``, ``queries_saved.csv``, ``targets.csv`` and ``table.md`` in ``out``; returns
     the files, the table, the queries saved and the target rows."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -282,7 +301,8 @@ def report_adaptation(results: Sequence[dict], out: str | Path, metric: str = "p
     tables = {"table.csv": table, "queries_saved.csv": saved, "targets.csv": targets}
     for name, rows in tables.items():
         write_csv_atomic(out / name, rows)
-    return files + [out / name for name in tables], table, saved, targets
+    write_bytes_atomic(out / "table.md", markdown_tables(points).encode())
+    return files + [out / name for name in tables] + [out / "table.md"], table, saved, targets
 
 
 def preflight(cfg) -> None:
