@@ -39,6 +39,7 @@ learned_lr: false         # true: SGD at the init's learned per-parameter step s
 num_heldout_pairs: 500    # oracle-labelled pairs of the held-out episodes, scored before and after
 seed: 0                   # seeds the split, the pool, the teacher's draws, the prior pairs, the uniform choice, scratch weights
 out: runs/adapt/${task}/${method}-K${num_queries}-${prior}-seed${seed}   # adapted ensemble, query tables, result.json
+num_threads: 1            # torch CPU threads (1: one core per run; sweeps run side by side)
 device: auto              # the reward model and its batches: auto (a GPU when present) | cpu | cuda | cuda:N
 
 hydra:

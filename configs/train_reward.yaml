@@ -22,6 +22,7 @@ lr: 3.0e-4                # Adam step size (PEBBLE: 3e-4)
 seed: 0                   # seeds the held-out split, the pairs, the teacher's draws, the weights and the shuffles
 out: runs/train_reward/${task}/pairs${num_train_pairs}-seed${seed}   # checkpoints, query tables, log.csv
 progress: true            # progress bar of epochs
+num_threads: 1            # torch CPU threads (1: one core per run; sweeps run side by side)
 device: auto              # the reward model and its batches: auto (a GPU when present) | cpu | cuda | cuda:N
 
 hydra:

@@ -110,6 +110,16 @@ def test_run_writes_ensemble_queries_and_result(dataset_root, tmp_path):
     assert not torch.equal(saved.state_dict()["net.0.weight"], RewardEnsemble(hidden_dim=8, num_members=3).state_dict()["net.0.weight"])
 
 
+def test_the_run_takes_its_cores_from_num_threads(dataset_root, tmp_path):
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        adapt_reward_model(_config(dataset_root, tmp_path / "run", num_threads=1))
+        assert torch.get_num_threads() == 1  # one core per run: an adapt sweep beside another job does not take both
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_same_seed_same_result_other_seed_other_queries(dataset_root, tmp_path):
     first = adapt_reward_model(_config(dataset_root, tmp_path / "a", method="uniform"))
     again = adapt_reward_model(_config(dataset_root, tmp_path / "b", method="uniform"))

@@ -30,6 +30,7 @@ class RewardModelJob:
     hidden_dim: int = MISSING
     seed: int = MISSING
     out: str = MISSING
+    num_threads: int = 1  # a default, as device's; the command configs set it
     device: str = "auto"  # pipeline.devices; a default, so that code building the schema directly need not name one
 
     def check(self, *counts: str) -> None:
@@ -39,7 +40,7 @@ class RewardModelJob:
         make_teacher(self.teacher)  # a preset name
         check_device(self.device)
         in_unit_interval("heldout_episode_fraction", self.heldout_episode_fraction, open_=True)
-        for name in ("segment_length", "ensemble_size", "hidden_dim", *counts):
+        for name in ("segment_length", "ensemble_size", "hidden_dim", "num_threads", *counts):
             at_least(name, getattr(self, name), 1)
 
 
@@ -114,7 +115,6 @@ class PretrainConfig(RewardModelJob):
     valid_adapt_steps: int = MISSING
     checkpoint_every: int = MISSING
     progress: bool = MISSING
-    num_threads: int = MISSING
     exclude_tasks: Optional[List[str]] = None  # a default: settings of runs from before this key match on resume
 
     def __post_init__(self):
@@ -126,7 +126,7 @@ class PretrainConfig(RewardModelJob):
         MetaLearner(RewardModel(hidden_dim=1), self.algorithm, self.inner_lr, self.inner_steps, self.outer_lr,
                     self.inner_optimizer, self.learn_inner_lr)
         self.check("pairs_per_task", "support_pairs", "query_pairs", "tasks_per_step", "outer_steps", "valid_adapt_pairs",
-                   "valid_heldout_pairs", "valid_adapt_steps", "checkpoint_every", "num_threads")
+                   "valid_heldout_pairs", "valid_adapt_steps", "checkpoint_every")
         at_least("valid_every", self.valid_every, 0)
         if self.support_pairs + self.query_pairs > self.pairs_per_task:
             raise ValueError(f"support_pairs + query_pairs = {self.support_pairs + self.query_pairs} must be <= "

@@ -113,6 +113,7 @@ def adapt_reward_model(cfg: AdaptConfig) -> AdaptRun:
             many candidates that fewer than ``num_queries`` are left.
     """
     out, device = Path(cfg.out), resolve_device(cfg.device)
+    torch.set_num_threads(cfg.num_threads)
     model = initial_ensemble(cfg).to(device)
     data, choice = seeded_generator(cfg.seed, _DATA_STREAM), seeded_generator(cfg.seed, _CHOICE_STREAM)
     discount = HS22_DISCOUNT if cfg.discounted_labels else 1.0

@@ -56,7 +56,7 @@ MODEL, LOG = "reward_ensemble.safetensors", "log.csv"
 TRAIN_QUERIES, HELDOUT_QUERIES = "queries_train.safetensors", "queries_heldout.safetensors"
 _METRICS = ("loss_preference", "preference_nll", "accuracy")
 _LOG_COLUMNS = ("epoch", *(f"{split}/{name}" for split in ("train", "val") for name in _METRICS), "time/epoch_s")
-_RESUMABLE = ("epochs", "progress", "out", "device")  # may differ between a run and its resumption
+_RESUMABLE = ("epochs", "progress", "num_threads", "out", "device")  # may differ between a run and its resumption
 _DATA_STREAM, _SHUFFLE_STREAM = 0, 1
 
 
@@ -162,6 +162,7 @@ def train_reward_from_scratch(cfg: TrainRewardConfig) -> RewardRun:
             (:class:`~pipeline.data.DatasetError`) or a damaged checkpoint.
     """
     out = Path(cfg.out)
+    torch.set_num_threads(cfg.num_threads)
     open_run(out, cfg, _RESUMABLE)
     frames_done = checkpoint_frames(out, _architecture(cfg))
     episodes = load_task_episodes(cfg.dataset_root, cfg.split, cfg.task)
