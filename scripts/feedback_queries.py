@@ -3,8 +3,8 @@
 Reads SAC runs with online feedback (``rewardpipe train +experiment=sac_pebble|sac_few_shot feedback.budget=B``),
 groups them by ``name`` and ``feedback.budget``, and gives per method and budget the mean ± std over seeds of
 the training episodes' success over the last ``--last`` fraction of frames and of the deterministic evaluations
-in that window (and the env return there), Welch's p of each method against ``--baseline`` at the same budget, and the fewest queries
-with which each method's mean reaches ``--target``. Writes ``table.csv``, ``queries_to_target.csv`` and the
+in that window (and the env return there), Welch's p of each method against ``--baseline`` at the same budget, the fewest queries
+with which each method's mean reaches ``--target``, and how many times fewer than the baseline's that is (issue 16: >= 4x). Writes ``table.csv``, ``queries_to_target.csv`` and the
 figure (PNG, PDF) into ``--out``; prints both tables as markdown.
 
     python scripts/feedback_queries.py 'runs/sac-feedback/door-close-v3/*' --out docs/figures/sac-feedback-door-close-v3
@@ -63,15 +63,29 @@ def summarise(runs, last: float, baseline: str, at_frames: int | None = None) ->
     return rows
 
 
-def queries_to_target(rows: list[dict], target: float) -> list[dict]:
-    """Per method and metric, the fewest queries whose mean reaches ``target`` (None: no budget run does)."""
-    out = []
+def queries_to_target(rows: list[dict], target: float, baseline: str | None = None) -> list[dict]:
+    """Per method and metric, the fewest queries whose mean reaches ``target`` (None: no budget run does), and with a
+    ``baseline`` how many times fewer than the baseline's those are: ``"> x"`` where the baseline reaches the target
+    at no budget it was run at (a lower bound from its largest), None where the method does not reach it."""
+    budgets: dict[str, list[int]] = {}
+    reached: dict[tuple[str, str], int | None] = {}
     for method in sorted({row["method"] for row in rows}):
         own = sorted((row for row in rows if row["method"] == method), key=lambda row: row["queries"])
-        entry = {"method": method, "budgets run": " ".join(str(row["queries"]) for row in own)}
+        budgets[method] = [row["queries"] for row in own]
         for label in SUCCESS:
-            reached = [row["queries"] for row in own if (row[f"{label} mean"] or 0.0) >= target]
-            entry[f"{label} >= {target}"] = reached[0] if reached else None
+            enough = [row["queries"] for row in own if (row[f"{label} mean"] or 0.0) >= target]
+            reached[method, label] = enough[0] if enough else None
+    out = []
+    for method, run in budgets.items():
+        entry = {"method": method, "budgets run": " ".join(map(str, run))}
+        for label in SUCCESS:
+            entry[f"{label} >= {target}"] = reached[method, label]
+        if baseline in budgets:
+            for label in SUCCESS:
+                own, base = reached[method, label], reached[baseline, label]
+                entry[f"{label}: {baseline}'s queries / these"] = (
+                    None if own is None or method == baseline else
+                    round(base / own, 2) if base is not None else f"> {max(budgets[baseline]) / own:g}")
         out.append(entry)
     return out
 
@@ -94,7 +108,7 @@ def figure(rows: list[dict], title: str | None) -> Figure:
             mean = np.array([row[f"{label} mean"] for row in own], dtype=float)
             std = np.array([row[f"{label} std"] for row in own], dtype=float)
             axes.errorbar(queries, mean, yerr=std, marker="o", capsize=3, label=method)  # seeds per point: table.csv
-        axes.set(xscale="log", xlabel="queries (oracle teacher)", ylabel=f"final {label}", title=label)
+        axes.set(xscale="log", xlabel="queries", ylabel=f"final {label}", title=label)
         if label in SUCCESS:
             axes.set_ylim(-0.05, 1.05)
         axes.grid(alpha=0.3)
@@ -130,7 +144,7 @@ def main() -> None:
     if not runs:
         parser.error(f"no run under {args.runs_glob!r} has logged {args.min_frames} frames")
     rows = summarise(runs, args.last, args.baseline, args.at_frames)
-    reached = queries_to_target(rows, args.target)
+    reached = queries_to_target(rows, args.target, args.baseline)
     args.out.mkdir(parents=True, exist_ok=True)
     write_csv_atomic(args.out / "table.csv", rows)
     write_csv_atomic(args.out / "queries_to_target.csv", reached)

@@ -67,6 +67,18 @@ def test_queries_to_target_is_the_smallest_budget_whose_mean_reaches_it(script):
     assert entry == {"method": "a", "budgets run": "10 25 100", "train success >= 0.8": 25, "eval success >= 0.8": None}
 
 
+def test_queries_saved_against_the_baseline_are_a_ratio_or_a_lower_bound(script):
+    rows = [{"method": method, "queries": q, "train success mean": m, "eval success mean": e}
+            for method, q, m, e in (("pebble", 25, 0.0, 0.0), ("pebble", 100, 0.9, 0.0), ("pebble", 400, 0.9, 0.2),
+                                    ("few-shot", 10, 0.5, 0.5), ("few-shot", 25, 0.9, 0.85))]
+    entries = {entry["method"]: entry for entry in script.queries_to_target(rows, target=0.8, baseline="pebble")}
+    few = entries["few-shot"]
+    assert few["train success: pebble's queries / these"] == 4.0  # 100 against 25
+    assert few["eval success: pebble's queries / these"] == "> 16"  # pebble never reaches it by 400
+    assert entries["pebble"]["train success: pebble's queries / these"] is None
+    assert "train success: pebble's queries / these" not in script.queries_to_target(rows, 0.8, baseline="sac")[0]
+
+
 def test_reward_accuracy_of_a_finished_run_is_read_from_its_checkpoint_and_repeatable(tmp_path):
     run_dir = tmp_path / "run"
     (cfg,) = check_command_line("train", [
