@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import pytest
 import torch
@@ -127,6 +128,8 @@ def test_true_return_accuracy_scores_the_model_against_the_segments_env_returns_
     assert true_return_accuracy(model, pairs) == 0.0
     pairs["next", "env_reward"][:20] = 0.0  # ties are left out: the other 20 pairs still all disagree
     assert true_return_accuracy(model, pairs) == 0.0
+    # a session that labelled every agent candidate (160 queries of 200, half against prior segments) leaves none
+    assert math.isnan(true_return_accuracy(model, pairs[:0]))
     assert torch.equal(torch.get_rng_state(), state)
 
 

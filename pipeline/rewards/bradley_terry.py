@@ -155,7 +155,8 @@ class _MetricMeans:
         self.strict += strict
 
     def result(self) -> TensorDict:
-        means = {name: value / self.pairs for name, value in self.sums.items()}
+        """The means; NaN where there was nothing to average (no pair, or for accuracy no strict pair)."""
+        means = {name: value / self.pairs if self.pairs else float("nan") for name, value in self.sums.items()}
         means["accuracy"] = self.sums["accuracy"] / self.strict if self.strict else float("nan")
         return TensorDict({name: torch.tensor(value) for name, value in means.items()}, batch_size=[])
 
