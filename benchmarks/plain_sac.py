@@ -32,9 +32,11 @@ import yaml
 from torch import nn
 
 from pipeline.envs import make_gym_env
+from pipeline.experts import expert_policy_class
 from pipeline.io import write_bytes_atomic
 
 EVAL_SEED_OFFSET = 10_000  # as rewardpipe's: evaluation envs draw other goals than the training envs
+EXPERT_SEED_OFFSET, EXPERT_ACTION_NOISE = 20_000, 0.1  # rewardpipe's buffer.expert_episodes: other goals, report 003's noise
 CHECKPOINT = "checkpoint.pt"
 RESUMABLE = ("total_frames",)  # may differ between a run and its resumption
 
@@ -190,6 +192,20 @@ class StateEntropyBonus:
         return bonus / (self.var + 1e-8) ** 0.5
 
 
+def expert_episode(task: str, seed: int, rng: np.random.Generator) -> list[tuple]:
+    """One episode of the task's scripted expert with Gaussian action noise: ``(obs, action, reward, next_obs)`` steps."""
+    env, expert = make_gym_env(task, seed), expert_policy_class(task)()
+    obs, _ = env.reset(seed=seed)
+    steps, done = [], False
+    while not done:
+        action = np.clip(expert.get_action(obs) + rng.normal(0.0, EXPERT_ACTION_NOISE, size=env.action_space.shape), -1, 1)
+        next_obs, reward, terminated, truncated, _ = env.step(action.astype(np.float32))
+        steps.append((obs, action, float(reward), next_obs))
+        obs, done = next_obs, terminated or truncated
+    env.close()
+    return steps
+
+
 def evaluate(actor: Actor, envs: list) -> tuple[float, float]:
     """One deterministic episode per env, each on the next goal variation its seed draws: (success rate, mean return)."""
     successes, returns = [], []
@@ -238,6 +254,7 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--init-random-frames", type=int, default=2000)               # collector.init_random_frames
     parser.add_argument("--buffer-size", type=int, default=100_000)                   # buffer.capacity
     parser.add_argument("--batch-size", type=int, default=256)                        # buffer.batch_size
+    parser.add_argument("--expert-episodes", type=int, default=0)                     # buffer.expert_episodes
     parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256])          # model.hidden_sizes
     parser.add_argument("--critic-layer-norm", action="store_true")                  # model.critic_layer_norm
     parser.add_argument("--gamma", type=float, default=0.99)                          # loss.gamma
@@ -267,6 +284,9 @@ def train(args: argparse.Namespace) -> dict:
     if args.unsupervised_frames < 0 or args.entropy_k < 1:
         raise ValueError(f"--unsupervised-frames must be >= 0 and --entropy-k >= 1, got {args.unsupervised_frames} "
                          f"and {args.entropy_k}")
+    if args.expert_episodes < 0 or args.expert_episodes * 500 + args.frames_per_batch > args.buffer_size:
+        raise ValueError(f"--expert-episodes must be >= 0 and fit the --buffer-size {args.buffer_size} with one batch, "
+                         f"got {args.expert_episodes}")
     if args.n_steps < 1 or (args.n_steps > 1 and args.unsupervised_frames):
         raise ValueError(f"--n-steps must be >= 1, and 1 with --unsupervised-frames (the bonus is a one-step reward), got "
                          f"{args.n_steps} and {args.unsupervised_frames}")
@@ -277,7 +297,8 @@ def train(args: argparse.Namespace) -> dict:
     args.run_dir.mkdir(parents=True, exist_ok=True)
     name = args.name or "plain-sac" + ("" if args.alpha_loss == "cleanrl" else "-log-alpha") \
         + ("-ln" if args.critic_layer_norm else "") + ("-unsup" if args.unsupervised_frames else "") \
-        + ("" if args.max_reward is None else "-vmax") + ("" if args.n_steps == 1 else f"-n{args.n_steps}")
+        + ("" if args.max_reward is None else "-vmax") + ("" if args.n_steps == 1 else f"-n{args.n_steps}") \
+        + (f"-expert{args.expert_episodes}" if args.expert_episodes else "")
     config = {"name": name, "seed": args.seed, "env": {"task": args.task}} | {
         key: (str(value) if isinstance(value, Path) else value) for key, value in vars(args).items()}
     checkpoint = args.run_dir / CHECKPOINT
@@ -325,6 +346,15 @@ def train(args: argparse.Namespace) -> dict:
             for name, value in zip(("obs", "action", "reward", "next_obs", "discount"), row):
                 buffer[name][cursor] = torch.as_tensor(value)
             cursor, stored = (cursor + 1) % args.buffer_size, min(stored + 1, args.buffer_size)
+
+    if not checkpoint.exists():  # a resumed run has them in its restored buffer
+        rng = np.random.default_rng(args.seed)
+        for episode in range(args.expert_episodes):
+            window = NStepWindow(args.n_steps, args.gamma)
+            for obs, action, reward, next_obs in expert_episode(args.task, args.seed + EXPERT_SEED_OFFSET + episode, rng):
+                store(window.push(torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(action, dtype=torch.float32),
+                                  reward, next_obs))
+            store(window.close(next_obs))
 
     episode_return, episode_success = np.zeros(args.num_envs), np.zeros(args.num_envs)
     start, start_frames, next_checkpoint = time.perf_counter(), frames, frames + args.checkpoint_every

@@ -31,6 +31,9 @@ collector:
 buffer:
   capacity: 100000        # transitions kept (PEBBLE: 1M); memory-mapped, saved with every checkpoint (~37 MB at 100k)
   batch_size: 256         # transitions per update (PEBBLE / HS22: 512; SAC's paper and CleanRL: 256, half the CPU cost)
+  expert_episodes: 0      # episodes of the task's scripted expert (action noise 0.1) stored before the first update, as
+                          # SACfD's / RLPD's demonstrations: not counted in collector.total_frames, overwritten once the
+                          # ring wraps; a diagnostic of exploration (drawer-open's plateau, README), 0: none
 
 model:
   hidden_sizes: [256, 256]  # actor and each critic (PEBBLE: 3x256, HS22: 2x1024; 2x256 is CPU-sized)

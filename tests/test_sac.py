@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -158,6 +159,18 @@ def test_the_plain_sac_n_step_window_is_rewardpipes():
     assert [row[4] for row in rows] == pytest.approx(expected["gamma"].flatten().tolist())
 
 
+def test_the_plain_sac_expert_episode_is_a_whole_noisy_expert_episode():
+    """benchmarks/plain_sac.py's --expert-episodes: 500 steps of the expert, earning what rewardpipe's do (> 4 a step on reach)."""
+    plain = load_script("plain_sac", BENCHMARKS)
+    steps = plain.expert_episode("reach-v3", seed=3, rng=np.random.default_rng(0))
+    again = plain.expert_episode("reach-v3", seed=3, rng=np.random.default_rng(0))
+    assert len(steps) == 500 and np.mean([reward for _, _, reward, _ in steps]) > 4
+    np.testing.assert_array_equal(np.stack([a for _, a, _, _ in steps]), np.stack([a for _, a, _, _ in again]))
+    np.testing.assert_array_equal(steps[1][0], steps[0][3])  # consecutive steps
+    noise = np.stack([a for _, a, _, _ in steps]) - np.stack([plain.expert_policy_class("reach-v3")().get_action(o) for o, *_ in steps])
+    assert 0.05 < noise[np.abs(noise) < 0.5].std() < 0.15  # the action noise (clipping aside)
+
+
 def test_lean_loss_refuses_a_critic_it_cannot_batch():
     class ConstantQ(nn.Module):
         def __init__(self):
@@ -242,6 +255,24 @@ def test_alpha_lr_steps_the_temperature_alone_at_its_own_rate(tmp_path):
         trainer.collector.shutdown()
 
 
+def test_expert_episodes_are_stored_once_before_the_first_update(tmp_path):
+    run_dir = tmp_path / "run"
+    trainer = make_sac_trainer(small_config(run_dir, "collector.total_frames=100", "buffer.expert_episodes=2", "loss.n_steps=3"))
+    demos = trainer.replay_buffer[:]
+    assert len(trainer.replay_buffer) == 200 and trainer.collected_frames == 0  # not counted as collected frames
+    assert sorted(demos["episode"].unique().tolist()) == [-2, -1]
+    assert demos["step_count"][:100].flatten().tolist() == list(range(100))
+    assert demos["n_step", "gamma"][:97].flatten().tolist() == pytest.approx([0.99**3] * 97)  # windows stop at the end
+    # reach-v3's expert reaches its goal: its steps earn several times a random policy's (~1 a step)
+    assert demos["next", "reward"].mean() > 4
+    trainer.train()
+    trainer.collector.shutdown()
+    resumed = make_sac_trainer(small_config(run_dir, "collector.total_frames=200", "buffer.expert_episodes=2", "loss.n_steps=3"))
+    assert len(resumed.replay_buffer) == 300  # the restored buffer: demos once, then one batch
+    torch.testing.assert_close(resumed.replay_buffer[:200]["action"], demos["action"])
+    resumed.collector.shutdown()
+
+
 # ---------------------------------------------------------------- choosing the learner, config errors
 def test_ppo_stays_the_default_and_sac_is_chosen_by_learner_or_experiment():
     (ppo,) = check_command_line("train", [])
@@ -285,6 +316,9 @@ def narrow_reward_model(tmp_path_factory) -> Path:
         (["+experiment=sac_pebble", "feedback.num_prior_pairs=50"],
          "feedback.num_prior_pairs=50 must be >= 0 and needs feedback.prior_set (the expert episodes its pairs are drawn from)"),
         (["+experiment=sac_pebble", "feedback.prior_set=/nonexistent/set"], "no preference set at /nonexistent/set"),
+        (["learner=sac", "buffer.expert_episodes=-1"], "buffer.expert_episodes must be an integer in [0, 2**63), got -1"),
+        (["learner=sac", "buffer.expert_episodes=200"],
+         "buffer.capacity=100000 must hold buffer.expert_episodes=200 (100000 frames) and one batch of 200"),
     ],
 )
 def test_bad_config_is_one_line_before_training(overrides, message, tmp_path, capsys):

@@ -255,6 +255,7 @@ class SACCollectorConfig(CollectorConfig):
 class SACBufferConfig:
     capacity: int = MISSING
     batch_size: int = MISSING
+    expert_episodes: int = 0
 
 
 @dataclass
@@ -372,6 +373,10 @@ class TrainSACConfig(TrainingConfig):
         at_least("collector.init_random_frames", self.collector.init_random_frames, 0)
         if self.buffer.capacity < frames:
             raise ValueError(f"buffer.capacity={self.buffer.capacity} must hold one batch of collector.frames_per_batch={frames}")
+        expert_frames = self.buffer.expert_episodes * self.env.max_episode_steps
+        if self.buffer.capacity < expert_frames + frames:
+            raise ValueError(f"buffer.capacity={self.buffer.capacity} must hold buffer.expert_episodes="
+                             f"{self.buffer.expert_episodes} ({expert_frames} frames) and one batch of {frames}")
         check_reward_config(self.reward, learner="sac", feedback_budget=self.feedback.budget)
         in_unit_interval("loss.gamma", self.loss.gamma)
         if not 0.0 < self.optim.tau <= 1.0:

@@ -40,6 +40,7 @@ import functools
 from pathlib import Path
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.checkpoint import Checkpoint, CheckpointRotation
@@ -52,6 +53,7 @@ from torchrl.trainers import DefaultOptimizationStepper, Trainer
 from pipeline.data.preference_sets import check_preference_data
 from pipeline.devices import resolve_device
 from pipeline.envs import ACTION_DIM, MUJOCO_STATE_KEY, OBS_DIM, make_batched_env
+from pipeline.experts import ScriptedExpert
 from pipeline.rl.collection import learner_envs, make_collector, register_weight_pushes
 from pipeline.rl.feedback import EpisodeIndex, FeedbackHook
 from pipeline.rl.state_entropy import StateEntropyReward
@@ -64,7 +66,7 @@ from pipeline.rl.sac_loss import LeanSACLoss
 from pipeline.rewards.model import RewardEnsemble
 from pipeline.runs import check_training_run, resume, seed_process, train_in_run_dir
 
-__all__ = ["records_state", "make_sac_env", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "preflight", "BUFFER_KEYS", "TRANSITION_BYTES", "memory_bytes", "SafeReplayBuffer"]
+__all__ = ["records_state", "make_sac_env", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "preflight", "BUFFER_KEYS", "TRANSITION_BYTES", "memory_bytes", "SafeReplayBuffer", "expert_episodes"]
 
 #: what the buffer stores: the loss's inputs, the env's reward, and what segments need
 #: (``episode`` and ``step_count``, so a segment never crosses an episode boundary).
@@ -77,6 +79,10 @@ BUFFER_KEYS = (
 TRANSITION_BYTES = 4 * (2 * OBS_DIM + ACTION_DIM + 2) + 8 * 3 + 2
 #: what ``loss.n_steps > 1`` adds to each (:data:`~pipeline.rl.n_step.N_STEP_KEYS`): float32 observation, reward, gamma; bool terminated
 N_STEP_BYTES = 4 * (OBS_DIM + 2) + 1
+#: the expert episodes' envs draw other goals than the training and evaluation envs
+EXPERT_SEED_OFFSET = 20_000
+#: the expert's Gaussian action noise: report 003's behaviour policies (pipeline.experts)
+EXPERT_ACTION_NOISE = 0.1
 
 
 def memory_bytes(cfg) -> int:
@@ -115,6 +121,20 @@ def make_sac_env(cfg, num_envs: int, seed: int, *, evaluation: bool = False) -> 
         cfg.env.task, num_envs, seed, num_workers=cfg.env.num_workers, max_episode_steps=cfg.env.max_episode_steps,
         record_state=records_state(cfg) and not evaluation,
     )
+
+
+@torch.no_grad()
+def expert_episodes(cfg, num_episodes: int) -> TensorDictBase:
+    """``[episode, time]`` episodes of the task's scripted expert, as collected batches are (``buffer.expert_episodes``).
+
+    They are numbered ``-1, -2, ...``, ids no collected episode has (:class:`~pipeline.rl.feedback.EpisodeIndex`).
+    """
+    env = make_sac_env(cfg, num_episodes, cfg.seed + EXPERT_SEED_OFFSET)
+    expert = ScriptedExpert(cfg.env.task, action_noise_std=EXPERT_ACTION_NOISE, seed=cfg.seed)
+    episodes = env.rollout(cfg.env.max_episode_steps, expert, break_when_any_done=False)
+    env.close()
+    episodes.set("episode", -1 - torch.arange(num_episodes).view(-1, 1, 1).expand(*episodes.shape, 1))
+    return episodes
 
 
 def make_sac_actor(observation_dim: int, action_spec, hidden_sizes, activation: str = "relu") -> ProbabilisticActor:
@@ -260,7 +280,8 @@ def make_sac_trainer(cfg) -> Trainer:
     keys = [key for key in BUFFER_KEYS if cfg.reward.kind != "env" or key != ("next", "env_reward")]  # env: no copy
     keys += [MUJOCO_STATE_KEY] if records_state(cfg) else []  # what a person's clips are rendered from
     keys += list(N_STEP_KEYS) if cfg.loss.n_steps > 1 else []
-    ReplayBufferHook(buffer, keys=keys, device=device).register(trainer)
+    store = ReplayBufferHook(buffer, keys=keys, device=device)
+    store.register(trainer)
     trainer.register_op("post_optim", target_updater.step)  # after every update, as PEBBLE
     if cfg.feedback.unsupervised_frames:  # PEBBLE's state-entropy phase after the random frames
         until = cfg.collector.init_random_frames + cfg.feedback.unsupervised_frames
@@ -274,6 +295,9 @@ def make_sac_trainer(cfg) -> Trainer:
         Evaluation(eval_env, actor, every_frames=cfg.eval.every_frames, max_episode_steps=cfg.env.max_episode_steps).register(trainer)
     register_weight_pushes(trainer, actor)
     resume(trainer)
+    if cfg.buffer.expert_episodes and not len(buffer):  # a resumed run has them in its restored buffer
+        episodes = expert_episodes(cfg, cfg.buffer.expert_episodes)
+        store.extend(episodes if postproc is None else postproc(episodes))
     return trainer
 
 
