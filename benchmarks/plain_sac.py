@@ -255,6 +255,7 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--buffer-size", type=int, default=100_000)                   # buffer.capacity
     parser.add_argument("--batch-size", type=int, default=256)                        # buffer.batch_size
     parser.add_argument("--expert-episodes", type=int, default=0)                     # buffer.expert_episodes
+    parser.add_argument("--expert-fraction", type=float)                              # buffer.expert_fraction
     parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256])          # model.hidden_sizes
     parser.add_argument("--critic-layer-norm", action="store_true")                  # model.critic_layer_norm
     parser.add_argument("--gamma", type=float, default=0.99)                          # loss.gamma
@@ -287,6 +288,10 @@ def train(args: argparse.Namespace) -> dict:
     if args.expert_episodes < 0 or args.expert_episodes * 500 + args.frames_per_batch > args.buffer_size:
         raise ValueError(f"--expert-episodes must be >= 0 and fit the --buffer-size {args.buffer_size} with one batch, "
                          f"got {args.expert_episodes}")
+    if args.expert_fraction is not None and not (args.expert_episodes and 0 < round(args.expert_fraction * args.batch_size)
+                                                 < args.batch_size):
+        raise ValueError(f"--expert-fraction {args.expert_fraction} needs --expert-episodes > 0 and a share of "
+                         f"--batch-size {args.batch_size} of at least one row and not all of it")
     if args.n_steps < 1 or (args.n_steps > 1 and args.unsupervised_frames):
         raise ValueError(f"--n-steps must be >= 1, and 1 with --unsupervised-frames (the bonus is a one-step reward), got "
                          f"{args.n_steps} and {args.unsupervised_frames}")
@@ -298,7 +303,8 @@ def train(args: argparse.Namespace) -> dict:
     name = args.name or "plain-sac" + ("" if args.alpha_loss == "cleanrl" else "-log-alpha") \
         + ("-ln" if args.critic_layer_norm else "") + ("-unsup" if args.unsupervised_frames else "") \
         + ("" if args.max_reward is None else "-vmax") + ("" if args.n_steps == 1 else f"-n{args.n_steps}") \
-        + (f"-expert{args.expert_episodes}" if args.expert_episodes else "")
+        + (f"-expert{args.expert_episodes}" if args.expert_episodes else "") \
+        + (f"-frac{args.expert_fraction}" if args.expert_fraction else "")
     config = {"name": name, "seed": args.seed, "env": {"task": args.task}} | {
         key: (str(value) if isinstance(value, Path) else value) for key, value in vars(args).items()}
     checkpoint = args.run_dir / CHECKPOINT
@@ -347,14 +353,20 @@ def train(args: argparse.Namespace) -> dict:
                 buffer[name][cursor] = torch.as_tensor(value)
             cursor, stored = (cursor + 1) % args.buffer_size, min(stored + 1, args.buffer_size)
 
-    if not checkpoint.exists():  # a resumed run has them in its restored buffer
-        rng = np.random.default_rng(args.seed)
-        for episode in range(args.expert_episodes):
-            window = NStepWindow(args.n_steps, args.gamma)
-            for obs, action, reward, next_obs in expert_episode(args.task, args.seed + EXPERT_SEED_OFFSET + episode, rng):
-                store(window.push(torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(action, dtype=torch.float32),
-                                  reward, next_obs))
-            store(window.close(next_obs))
+    # the expert episodes: kept apart (--expert-fraction, rebuilt at every start) or once in a fresh run's ring
+    expert_rows = round((args.expert_fraction or 0.0) * args.batch_size)
+    demos = [] if expert_rows or not checkpoint.exists() else None
+    rng = np.random.default_rng(args.seed)
+    for episode in range(args.expert_episodes if demos is not None else 0):
+        window = NStepWindow(args.n_steps, args.gamma)
+        for obs, action, reward, next_obs in expert_episode(args.task, args.seed + EXPERT_SEED_OFFSET + episode, rng):
+            demos += window.push(torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(action, dtype=torch.float32),
+                                 reward, next_obs)
+        demos += window.close(next_obs)
+    if demos and not expert_rows:
+        store(demos)
+    demo_buffer = {name: torch.stack([torch.as_tensor(row[i], dtype=torch.float32).reshape(-1) for row in demos])
+                   for i, name in enumerate(("obs", "action", "reward", "next_obs", "discount"))} if expert_rows else None
 
     episode_return, episode_success = np.zeros(args.num_envs), np.zeros(args.num_envs)
     start, start_frames, next_checkpoint = time.perf_counter(), frames, frames + args.checkpoint_every
@@ -390,9 +402,13 @@ def train(args: argparse.Namespace) -> dict:
         if frames >= args.init_random_frames:  # then utd_ratio updates per collected frame, after each batch
             updates_due += args.utd_ratio * args.frames_per_batch
             while updates_due >= 1:
-                index = torch.randint(stored, (args.batch_size,))
+                index = torch.randint(stored, (args.batch_size - expert_rows,))
                 obs, action, reward, next_obs, discount = (
                     buffer[name][index] for name in ("obs", "action", "reward", "next_obs", "discount"))
+                if demo_buffer is not None:  # RLPD's symmetric sampling, as rewardpipe's buffer.expert_fraction
+                    demo = torch.randint(len(demo_buffer["obs"]), (expert_rows,))
+                    obs, action, reward, next_obs, discount = (torch.cat([part, demo_buffer[name][demo]]) for part, name in zip(
+                        (obs, action, reward, next_obs, discount), ("obs", "action", "reward", "next_obs", "discount")))
                 if frames < args.init_random_frames + args.unsupervised_frames:
                     reward = bonus(obs, buffer["obs"][:stored])
                 sac.update(obs, action, reward, next_obs, discount)

@@ -34,6 +34,8 @@ buffer:
   expert_episodes: 0      # episodes of the task's scripted expert (action noise 0.1) stored before the first update, as
                           # SACfD's / RLPD's demonstrations: not counted in collector.total_frames, overwritten once the
                           # ring wraps; a diagnostic of exploration (drawer-open's plateau, README), 0: none
+  expert_fraction: null   # null: the expert episodes in the ring, sampled as any transition | a share of every minibatch
+                          # drawn from them, kept apart and never overwritten (RLPD's symmetric sampling: 0.5)
 
 model:
   hidden_sizes: [256, 256]  # actor and each critic (PEBBLE: 3x256, HS22: 2x1024; 2x256 is CPU-sized)

@@ -16,7 +16,7 @@ from pipeline.cli import check_command_line, main
 from pipeline.config import TrainPPOConfig, TrainSACConfig
 from pipeline.rewards import RewardEnsemble
 from pipeline.rl.n_step import NStepTargets
-from pipeline.rl.sac import SafeReplayBuffer, make_sac_actor, make_sac_loss, make_sac_qvalue, make_sac_trainer, train_sac
+from pipeline.rl.sac import SafeReplayBuffer, expert_episodes, make_sac_actor, make_sac_loss, make_sac_qvalue, make_sac_trainer, train_sac
 from tests.scripts import BENCHMARKS, load_script
 
 # Two envs of 100-step episodes, 100 frames per batch, 20 updates of 32 after 100 random frames, 16-16 nets.
@@ -273,6 +273,24 @@ def test_expert_episodes_are_stored_once_before_the_first_update(tmp_path):
     resumed.collector.shutdown()
 
 
+def test_expert_fraction_keeps_the_episodes_apart_in_that_share_of_every_minibatch(tmp_path):
+    run_dir = tmp_path / "run"
+    overrides = ["buffer.expert_episodes=2", "buffer.expert_fraction=0.25"]
+    cfg = small_config(run_dir, "collector.total_frames=100", *overrides)
+    demo_actions = expert_episodes(cfg, 2)["action"].reshape(-1, 4)
+    trainer = make_sac_trainer(cfg)
+    assert len(trainer.replay_buffer) == 0  # the ring holds collected frames only
+    trainer.train()
+    trainer.collector.shutdown()
+    resumed = make_sac_trainer(small_config(run_dir, "collector.total_frames=200", *overrides))
+    assert len(resumed.replay_buffer) == 100
+    for learner in (trainer, resumed):  # the resumed run rebuilt the same episodes
+        sample = learner._process_optim_batch_hook(TensorDict())
+        assert len(sample) == 32 and (sample["episode"][:24] >= 0).all() and (sample["episode"][24:] < 0).all()
+        assert (sample["action"][24:, None] == demo_actions[None]).all(-1).any(-1).all()  # 0.25 of 32 from them
+    resumed.collector.shutdown()
+
+
 # ---------------------------------------------------------------- choosing the learner, config errors
 def test_ppo_stays_the_default_and_sac_is_chosen_by_learner_or_experiment():
     (ppo,) = check_command_line("train", [])
@@ -317,6 +335,9 @@ def narrow_reward_model(tmp_path_factory) -> Path:
          "feedback.num_prior_pairs=50 must be >= 0 and needs feedback.prior_set (the expert episodes its pairs are drawn from)"),
         (["+experiment=sac_pebble", "feedback.prior_set=/nonexistent/set"], "no preference set at /nonexistent/set"),
         (["learner=sac", "buffer.expert_episodes=-1"], "buffer.expert_episodes must be an integer in [0, 2**63), got -1"),
+        (["learner=sac", "buffer.expert_fraction=0.5"], "buffer.expert_fraction=0.5 needs buffer.expert_episodes > 0"),
+        (["learner=sac", "buffer.expert_episodes=2", "buffer.expert_fraction=1.0"],
+         "buffer.expert_fraction=1.0 needs buffer.expert_episodes > 0 and a share of buffer.batch_size=256 of at least one row"),
         (["learner=sac", "buffer.expert_episodes=200"],
          "buffer.capacity=100000 must hold buffer.expert_episodes=200 (100000 frames) and one batch of 200"),
     ],

@@ -256,6 +256,7 @@ class SACBufferConfig:
     capacity: int = MISSING
     batch_size: int = MISSING
     expert_episodes: int = 0
+    expert_fraction: float | None = None
 
 
 @dataclass
@@ -373,8 +374,12 @@ class TrainSACConfig(TrainingConfig):
         at_least("collector.init_random_frames", self.collector.init_random_frames, 0)
         if self.buffer.capacity < frames:
             raise ValueError(f"buffer.capacity={self.buffer.capacity} must hold one batch of collector.frames_per_batch={frames}")
-        expert_frames = self.buffer.expert_episodes * self.env.max_episode_steps
-        if self.buffer.capacity < expert_frames + frames:
+        expert_frames, fraction = self.buffer.expert_episodes * self.env.max_episode_steps, self.buffer.expert_fraction
+        if fraction is not None and not (self.buffer.expert_episodes and 0 < round(fraction * self.buffer.batch_size)
+                                         < self.buffer.batch_size):
+            raise ValueError(f"buffer.expert_fraction={fraction} needs buffer.expert_episodes > 0 and a share of "
+                             f"buffer.batch_size={self.buffer.batch_size} of at least one row and not all of it")
+        if fraction is None and self.buffer.capacity < expert_frames + frames:
             raise ValueError(f"buffer.capacity={self.buffer.capacity} must hold buffer.expert_episodes="
                              f"{self.buffer.expert_episodes} ({expert_frames} frames) and one batch of {frames}")
         check_reward_config(self.reward, learner="sac", feedback_budget=self.feedback.budget)

@@ -195,6 +195,8 @@ class FeedbackHook(TrainerHookBase):
             :class:`~pipeline.labelling.HumanLabeler`); the buffer must then hold ``mujoco_state``.
         n_step (NStepTargets, optional): the run's n-step targets (``loss.n_steps > 1``), whose stored sums
             are summed again after each relabel (:meth:`~pipeline.rl.n_step.NStepTargets.resum`).
+        expert_buffer (ReplayBuffer, optional): expert episodes kept apart from ``buffer``
+            (``buffer.expert_fraction``), relabelled (and summed again) with it; never a source of queries.
     """
 
     def __init__(
@@ -224,6 +226,7 @@ class FeedbackHook(TrainerHookBase):
         seed: int = 0,
         live=None,
         n_step=None,
+        expert_buffer: ReplayBuffer | None = None,
     ):
         if update not in UPDATE_RULES:
             raise ValueError(f"update must be one of {', '.join(UPDATE_RULES)}, got {update!r}")
@@ -248,6 +251,7 @@ class FeedbackHook(TrainerHookBase):
         if not callable(getattr(labeler, "label", None)):
             raise ValueError(f"the labeler must have a label(rewards_pair) method, got {type(labeler).__name__}")
         self.buffer, self.reward, self.labeler, self.live, self.n_step = buffer, reward, labeler, live, n_step
+        self.expert_buffer = expert_buffer
         self.model = reward.reward_model
         self.init_model = copy.deepcopy(self.model) if update == "adapt" else None  # the meta-init, kept fixed
         self.update, self.method = update, method
@@ -337,8 +341,9 @@ class FeedbackHook(TrainerHookBase):
             raise ValueError("feedback.prior_set needs a simulated teacher: prior segments hold no MuJoCo states to show a person")
 
     @classmethod
-    def from_config(cls, cfg, buffer: ReplayBuffer, reward, n_step=None) -> FeedbackHook:
-        """The hook of a :class:`~pipeline.config.TrainSACConfig`'s ``feedback`` section (``n_step``: its n-step sums)."""
+    def from_config(cls, cfg, buffer: ReplayBuffer, reward, n_step=None, expert_buffer=None) -> FeedbackHook:
+        """The hook of a :class:`~pipeline.config.TrainSACConfig`'s ``feedback`` section (``n_step``: its n-step sums;
+        ``expert_buffer``: the run's expert episodes kept apart, relabelled with the buffer)."""
         from pipeline.preferences import make_teacher
 
         fb = cfg.feedback
@@ -354,6 +359,7 @@ class FeedbackHook(TrainerHookBase):
             recent_frames=fb.recent_frames, adapt_steps=fb.adapt_steps, adapt_lr=fb.adapt_lr, epochs=fb.epochs,
             batch_size=fb.batch_size, lr=fb.lr, reward_std=fb.reward_std, prior_episodes=prior,
             prior_fraction=fb.prior_fraction, num_prior_pairs=fb.num_prior_pairs, seed=cfg.seed, n_step=n_step,
+            expert_buffer=expert_buffer,
         )
 
     @property
@@ -435,9 +441,11 @@ class FeedbackHook(TrainerHookBase):
         self.update_reward()
         if self.reward_std is not None:
             self.standardise_reward()
-        relabel_buffer(self.buffer, self.reward)
-        if self.n_step is not None:
-            self.n_step.resum(self.buffer)
+        for stored in (self.buffer, self.expert_buffer):
+            if stored is not None:
+                relabel_buffer(stored, self.reward)
+                if self.n_step is not None:
+                    self.n_step.resum(stored)
         self.sessions += 1
         fit = evaluate_reward_model(self.model, self.labelled)
         unchosen = torch.ones(len(candidates), dtype=torch.bool)

@@ -5,7 +5,8 @@ what it logs goes through the Trainer's logger (CSV or TensorBoard) against the 
 count, under ``train/``, ``eval/`` and ``time/``:
 
 - :class:`ReplayBufferHook`: ``batch_process`` puts the collected batch in a replay
-  buffer, ``process_optim_batch`` samples each optimisation step's minibatch;
+  buffer, ``process_optim_batch`` samples each optimisation step's minibatch (with
+  ``fixed_buffer``, a share of it from a second buffer that is never written to: demonstrations);
 - :class:`ObservationStatsHook`: ``post_steps``, adds the batch's observations to the
   networks' :class:`~pipeline.rl.models.RunningNorm` once the batch is learnt from;
 - :class:`EpisodeStats`: ``pre_steps_log``, the env return and success of the episodes
@@ -74,20 +75,25 @@ class ReplayBufferHook(_StatelessHook):
             fewer entries make every sample cheaper. Defaults to ``None`` (all).
         device (torch.device, optional): where each sampled minibatch goes, the loss's device, when
             the buffer is kept elsewhere (SAC's memory-mapped buffer on the CPU). Defaults to ``None`` (as stored).
+        fixed_buffer (ReplayBuffer, optional): a buffer filled once (expert episodes) whose ``batch_size`` rows
+            follow ``replay_buffer``'s in every minibatch. Defaults to ``None`` (none).
     """
 
     def __init__(self, replay_buffer: ReplayBuffer, keys: Sequence[NestedKey] | None = None,
-                 device: torch.device | str | None = None):
-        self.replay_buffer = replay_buffer
+                 device: torch.device | str | None = None, fixed_buffer: ReplayBuffer | None = None):
+        self.replay_buffer, self.fixed_buffer = replay_buffer, fixed_buffer
         self.keys = None if keys is None else list(keys)
         self.device = None if device is None or torch.device(device).type == "cpu" else torch.device(device)
 
-    def extend(self, batch: TensorDictBase) -> None:
+    def extend(self, batch: TensorDictBase, buffer: ReplayBuffer | None = None) -> None:
+        """Store ``batch``'s entries in the replay buffer (or in ``buffer``, e.g. the fixed one)."""
         batch = batch if self.keys is None else batch.select(*self.keys)
-        self.replay_buffer.extend(batch.reshape(-1))
+        (self.replay_buffer if buffer is None else buffer).extend(batch.reshape(-1))
 
     def sample(self, batch: TensorDictBase) -> TensorDictBase:
         sample = self.replay_buffer.sample()
+        if self.fixed_buffer is not None:  # RLPD's symmetric sampling: a fixed share of rows from the demonstrations
+            sample = torch.cat([sample, self.fixed_buffer.sample()])
         return sample if self.device is None else sample.to(self.device, non_blocking=True)
 
     def register(self, trainer: Trainer, name: str = "replay_buffer") -> None:

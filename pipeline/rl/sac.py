@@ -44,7 +44,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.checkpoint import Checkpoint, CheckpointRotation
-from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import TransformedEnv
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SoftUpdate
@@ -234,8 +234,12 @@ def make_sac_trainer(cfg) -> Trainer:
         device=device, init_random_frames=cfg.collector.init_random_frames,
     )
 
-    # ---- buffer: memory-mapped, uniform sampling; saved with the checkpoint (TorchRL's dumps)
-    buffer = SafeReplayBuffer(storage=LazyMemmapStorage(cfg.buffer.capacity), batch_size=cfg.buffer.batch_size)
+    # ---- buffer: memory-mapped, uniform sampling; saved with the checkpoint (TorchRL's dumps). buffer.expert_fraction:
+    # the expert episodes apart, that share of every minibatch (rebuilt at every start: they are the seed's)
+    expert_rows = round((cfg.buffer.expert_fraction or 0.0) * cfg.buffer.batch_size)
+    buffer = SafeReplayBuffer(storage=LazyMemmapStorage(cfg.buffer.capacity), batch_size=cfg.buffer.batch_size - expert_rows)
+    expert_buffer = SafeReplayBuffer(storage=LazyTensorStorage(cfg.buffer.expert_episodes * cfg.env.max_episode_steps),
+                                     batch_size=expert_rows) if expert_rows else None
 
     # ---- loss: clipped double-Q SAC with a learned temperature; the TD(0) target bootstraps
     # unless ``terminated`` (Meta-World only truncates)
@@ -280,14 +284,14 @@ def make_sac_trainer(cfg) -> Trainer:
     keys = [key for key in BUFFER_KEYS if cfg.reward.kind != "env" or key != ("next", "env_reward")]  # env: no copy
     keys += [MUJOCO_STATE_KEY] if records_state(cfg) else []  # what a person's clips are rendered from
     keys += list(N_STEP_KEYS) if cfg.loss.n_steps > 1 else []
-    store = ReplayBufferHook(buffer, keys=keys, device=device)
+    store = ReplayBufferHook(buffer, keys=keys, device=device, fixed_buffer=expert_buffer)
     store.register(trainer)
     trainer.register_op("post_optim", target_updater.step)  # after every update, as PEBBLE
     if cfg.feedback.unsupervised_frames:  # PEBBLE's state-entropy phase after the random frames
         until = cfg.collector.init_random_frames + cfg.feedback.unsupervised_frames
         StateEntropyReward(buffer, until, k=cfg.feedback.entropy_k).register(trainer)
     if cfg.feedback.budget:
-        FeedbackHook.from_config(cfg, buffer, relabel.transform, n_step=n_step).register(trainer)
+        FeedbackHook.from_config(cfg, buffer, relabel.transform, n_step=n_step, expert_buffer=expert_buffer).register(trainer)
     EpisodeStats().register(trainer)
     OptimizationStats().register(trainer)
     if cfg.eval.every_frames:
@@ -295,9 +299,10 @@ def make_sac_trainer(cfg) -> Trainer:
         Evaluation(eval_env, actor, every_frames=cfg.eval.every_frames, max_episode_steps=cfg.env.max_episode_steps).register(trainer)
     register_weight_pushes(trainer, actor)
     resume(trainer)
-    if cfg.buffer.expert_episodes and not len(buffer):  # a resumed run has them in its restored buffer
+    # the expert episodes, labelled by the (restored) reward: apart at every start, or once in a fresh run's ring
+    if cfg.buffer.expert_episodes and (expert_buffer is not None or not len(buffer)):
         episodes = expert_episodes(cfg, cfg.buffer.expert_episodes)
-        store.extend(episodes if postproc is None else postproc(episodes))
+        store.extend(episodes if postproc is None else postproc(episodes), expert_buffer)
     return trainer
 
 
