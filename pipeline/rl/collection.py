@@ -19,6 +19,7 @@
 from __future__ import annotations
 
 import copy
+import datetime
 import functools
 import os
 from collections.abc import Callable
@@ -34,6 +35,8 @@ from torchrl.trainers import Trainer
 __all__ = ["BACKENDS", "check_collection", "learner_envs", "collector_env", "joined", "make_collector", "register_weight_pushes"]
 
 BACKENDS = ("local", "ray")
+#: how long the learner waits for its Ray collectors to join the weight sync (TorchRL's default: 60 s)
+RAY_RENDEZVOUS_TIMEOUT = datetime.timedelta(minutes=10)
 
 
 def check_collection(collector, env) -> None:
@@ -111,7 +114,11 @@ def make_collector(cfg, env: EnvBase, policy: nn.Module, make_env: Callable[[int
             postproc=postproc, env_device="cpu", policy_device=device, storing_device="cpu",
         )
     from torchrl.collectors.distributed import RayCollector
+    from torchrl.weight_update import _ray as ray_weight_sync
 
+    # TorchRL's weight-sync rendezvous waits 60 s for every worker to start, import torch, TorchRL and Meta-World and
+    # connect; on 2 busy cores that took longer and the run died (DistStoreError). The wait is TorchRL's module constant.
+    ray_weight_sync._DIST_TIMEOUT = max(ray_weight_sync._DIST_TIMEOUT, RAY_RENDEZVOUS_TIMEOUT)
     env.close()
     count = cfg.collector.num_collectors
     per_collector = cfg.env.num_envs // count
