@@ -391,3 +391,21 @@ def test_learned_reward_labels_every_stored_transition_with_the_model(tmp_path):
     env_reward = stored["next", "env_reward"]
     assert len(stored) == 200 and env_reward.abs().sum() > 0
     assert not torch.allclose(env_reward, stored["next", "reward"])
+
+
+@pytest.mark.parametrize("fraction", [None, 0.25])
+def test_a_learned_reward_labels_the_expert_episodes_too(fraction, tmp_path):
+    model_path = RewardEnsemble(hidden_dim=8, num_members=2, seed=3).save(tmp_path / "reward.safetensors")
+    cfg = small_config(tmp_path / "run", "collector.total_frames=200", "reward.kind=preference", "loss.n_steps=3",
+                       f"reward.preference.path={model_path}", "eval.every_frames=0", "buffer.expert_episodes=2",
+                       *([f"buffer.expert_fraction={fraction}"] if fraction else []))
+    trainer = train_sac(cfg)  # the Collector's batches after the episodes: BatchRelabel still takes them
+    demos = expert_episodes(cfg, 2).reshape(-1)
+    model = RewardEnsemble.from_checkpoint(model_path)
+    sample = trainer._process_optim_batch_hook(TensorDict())
+    rows = sample[sample["episode"].flatten() < 0]
+    assert len(rows) == (8 if fraction else len(rows)) and len(trainer.replay_buffer) == (200 if fraction else 400)
+    if fraction is None:
+        rows = trainer.replay_buffer[:200]
+    torch.testing.assert_close(rows["next", "reward"], model.mean(rows["observation"], rows["action"]))
+    assert (rows["next", "env_reward"][:, None] == demos["next", "reward"][None]).any(1).all()  # the env's, kept

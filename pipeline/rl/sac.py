@@ -300,9 +300,11 @@ def make_sac_trainer(cfg) -> Trainer:
     register_weight_pushes(trainer, actor)
     resume(trainer)
     # the expert episodes, labelled by the (restored) reward: apart at every start, or once in a fresh run's ring
+    # (whole episodes: the learned reward's own transform, not the Collector's BatchRelabel, which keeps batch state)
     if cfg.buffer.expert_episodes and (expert_buffer is not None or not len(buffer)):
         episodes = expert_episodes(cfg, cfg.buffer.expert_episodes)
-        store.extend(episodes if postproc is None else postproc(episodes), expert_buffer)
+        episodes = episodes if relabel is None else relabel.transform(episodes)
+        store.extend(episodes if n_step is None else NStepTargets(cfg.loss.gamma, cfg.loss.n_steps)(episodes), expert_buffer)
     return trainer
 
 
