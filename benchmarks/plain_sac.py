@@ -31,7 +31,7 @@ import torch
 import yaml
 from torch import nn
 
-from pipeline.envs import make_gym_env
+from pipeline.envs import MAX_EPISODE_STEPS, make_gym_env
 from pipeline.experts import expert_policy_class
 from pipeline.io import write_bytes_atomic
 
@@ -285,7 +285,8 @@ def train(args: argparse.Namespace) -> dict:
     if args.unsupervised_frames < 0 or args.entropy_k < 1:
         raise ValueError(f"--unsupervised-frames must be >= 0 and --entropy-k >= 1, got {args.unsupervised_frames} "
                          f"and {args.entropy_k}")
-    if args.expert_episodes < 0 or args.expert_episodes * 500 + args.frames_per_batch > args.buffer_size:
+    in_ring = 0 if args.expert_fraction is not None else args.expert_episodes * MAX_EPISODE_STEPS  # apart: not in the ring
+    if args.expert_episodes < 0 or in_ring + args.frames_per_batch > args.buffer_size:
         raise ValueError(f"--expert-episodes must be >= 0 and fit the --buffer-size {args.buffer_size} with one batch, "
                          f"got {args.expert_episodes}")
     if args.expert_fraction is not None and not (args.expert_episodes and 0 < round(args.expert_fraction * args.batch_size)
