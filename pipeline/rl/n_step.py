@@ -58,7 +58,10 @@ class NStepTargets:
         self.multi_step = MultiStep(gamma=gamma, n_steps=n_steps)
 
     def __call__(self, batch: TensorDictBase) -> TensorDictBase:
-        batch = batch if self.relabel is None else self.relabel(batch)
+        return self.add_targets(batch if self.relabel is None else self.relabel(batch))
+
+    def add_targets(self, batch: TensorDictBase) -> TensorDictBase:
+        """The ``"n_step"`` entries of a batch whose rewards are already final (no relabel: e.g. whole expert episodes)."""
         step = batch.get("next")
         # "bootstrap_terminated" is no done key of MultiStep's, so it is gathered at t + k with the observation
         window = TensorDict(

@@ -304,7 +304,7 @@ def make_sac_trainer(cfg) -> Trainer:
     if cfg.buffer.expert_episodes and (expert_buffer is not None or not len(buffer)):
         episodes = expert_episodes(cfg, cfg.buffer.expert_episodes)
         episodes = episodes if relabel is None else relabel.transform(episodes)
-        store.extend(episodes if n_step is None else NStepTargets(cfg.loss.gamma, cfg.loss.n_steps)(episodes), expert_buffer)
+        store.extend(episodes if n_step is None else n_step.add_targets(episodes), expert_buffer)
     return trainer
 
 
