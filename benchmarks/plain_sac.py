@@ -38,7 +38,7 @@ from pipeline.io import write_bytes_atomic
 EVAL_SEED_OFFSET = 10_000  # as rewardpipe's: evaluation envs draw other goals than the training envs
 EXPERT_SEED_OFFSET, EXPERT_ACTION_NOISE = 20_000, 0.1  # rewardpipe's buffer.expert_episodes: other goals, report 003's noise
 CHECKPOINT = "checkpoint.pt"
-RESUMABLE = ("total_frames",)  # may differ between a run and its resumption
+RESUMABLE = ("total_frames", "name")  # may differ between a run and its resumption (runs before 2026-12-24 logged name: null)
 
 
 def mlp(sizes: list[int], layer_norm: bool = False) -> nn.Sequential:
@@ -278,6 +278,18 @@ def make_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def run_config(args: argparse.Namespace) -> dict:
+    """The run's ``config.yaml``: every option, and ``name`` (``--name``, or one made from the options that differ
+    from the defaults) and ``env.task`` where ``rewardpipe plot`` reads them."""
+    name = args.name or "plain-sac" + ("" if args.alpha_loss == "cleanrl" else "-log-alpha") \
+        + ("-ln" if args.critic_layer_norm else "") + ("-unsup" if args.unsupervised_frames else "") \
+        + ("" if args.max_reward is None else "-vmax") + ("" if args.n_steps == 1 else f"-n{args.n_steps}") \
+        + (f"-expert{args.expert_episodes}" if args.expert_episodes else "") \
+        + (f"-frac{args.expert_fraction}" if args.expert_fraction else "")
+    options = {key: (str(value) if isinstance(value, Path) else value) for key, value in vars(args).items()}
+    return options | {"name": name, "env": {"task": args.task}}
+
+
 def train(args: argparse.Namespace) -> dict:
     """Run the loop with ``args`` (:func:`parser`'s); returns the last training and evaluation success and frames/s."""
     if args.num_envs < 1 or args.frames_per_batch % args.num_envs:
@@ -301,13 +313,7 @@ def train(args: argparse.Namespace) -> dict:
     np.random.seed(args.seed)
     torch.set_num_threads(1)
     args.run_dir.mkdir(parents=True, exist_ok=True)
-    name = args.name or "plain-sac" + ("" if args.alpha_loss == "cleanrl" else "-log-alpha") \
-        + ("-ln" if args.critic_layer_norm else "") + ("-unsup" if args.unsupervised_frames else "") \
-        + ("" if args.max_reward is None else "-vmax") + ("" if args.n_steps == 1 else f"-n{args.n_steps}") \
-        + (f"-expert{args.expert_episodes}" if args.expert_episodes else "") \
-        + (f"-frac{args.expert_fraction}" if args.expert_fraction else "")
-    config = {"name": name, "seed": args.seed, "env": {"task": args.task}} | {
-        key: (str(value) if isinstance(value, Path) else value) for key, value in vars(args).items()}
+    config = run_config(args)
     checkpoint = args.run_dir / CHECKPOINT
     if checkpoint.exists():
         saved = yaml.safe_load((args.run_dir / "config.yaml").read_text())

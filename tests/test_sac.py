@@ -171,6 +171,16 @@ def test_the_plain_sac_expert_episode_is_a_whole_noisy_expert_episode():
     assert 0.05 < noise[np.abs(noise) < 0.5].std() < 0.15  # the action noise (clipping aside)
 
 
+def test_the_plain_sac_config_names_the_run_by_its_options_unless_told():
+    """config.yaml's ``name`` is rewardpipe plot's group: made from the options (it was once overwritten with null)."""
+    plain = load_script("plain_sac", BENCHMARKS)
+    parse = plain.make_parser().parse_args
+    config = plain.run_config(parse(["--task", "sweep-into-v3", "--critic-layer-norm", "--n-steps", "10", "--run-dir", "x"]))
+    assert config["name"] == "plain-sac-ln-n10" and config["env"] == {"task": "sweep-into-v3"} and config["run_dir"] == "x"
+    assert plain.run_config(parse(["--run-dir", "x", "--name", "mine"]))["name"] == "mine"
+    assert plain.run_config(parse(["--run-dir", "x"]))["name"] == "plain-sac"
+
+
 def test_lean_loss_refuses_a_critic_it_cannot_batch():
     class ConstantQ(nn.Module):
         def __init__(self):

@@ -21,7 +21,7 @@ init_random_frames: 2000
 lr: 0.0003
 max_reward: null
 n_steps: 10
-name: null
+name: plain-sac-ln-n10
 num_envs: 4
 run_dir: runs/sac-gt/sweep-into-v3/plain-sac-tau0.05-n10-ln-seed1
 seed: 1
