@@ -1,10 +1,11 @@
-"""Rank adaptation recipes (optimizer, lr, steps, weight decay) by held-out accuracy over the adapt runs they made.
+"""Rank adaptation recipes (optimizer, lr, steps, weight decay, query selection) by held-out accuracy over their runs.
 
 Issue 15 asks for the recipe that is best for each init to be chosen on held-out goals of the
 meta-training tasks, never on the test tasks: ``scripts/select_adaptation.sh`` runs a grid of
-recipes there; this script reads the runs' ``result.json`` files, averages each recipe's
-post-adaptation accuracy over every (task, K, seed) it was run on, and writes one row per
-(init, recipe), best first. A recipe's score is only compared with recipes run on the same
+recipes there, the query-selection ``method`` among them (which queries to ask is as much a
+choice as how to fit the ensemble to them); this script reads the runs' ``result.json`` files,
+averages each recipe's post-adaptation accuracy over every (task, K, seed) it was run on, and
+writes one row per (init, recipe), best first. A recipe's score is only compared with recipes run on the same
 (task, K, seed) cells: a recipe that misses a cell another recipe of its init has is refused.
 
     python scripts/adapt_recipes.py --runs 'runs/select/adapt/**' --out runs/select/recipes.csv
@@ -25,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pipeline.io import write_csv_atomic  # noqa: E402
 from pipeline.meta.report import RECIPE_KEYS, adapt_recipe, init_label, load_adapt_results  # noqa: E402
 
-RECIPE = tuple(RECIPE_KEYS)
+RECIPE = (*RECIPE_KEYS, "method")
 CELL = ("task", "num_queries", "seed")
 
 
@@ -34,7 +35,7 @@ def recipe_rows(results: list[dict], metric: str) -> list[dict]:
     runs = defaultdict(dict)  # (init, recipe) -> {cell: accuracy}
     for result in results:
         init = init_label(result["init"])  # the recipe, optimiser included, is the row's other half
-        runs[init, tuple(adapt_recipe(result).values())][tuple(result[key] for key in CELL)] = result[metric]
+        runs[init, (*adapt_recipe(result).values(), result["method"])][tuple(result[key] for key in CELL)] = result[metric]
     rows = []
     for init in sorted({init for init, _ in runs}):
         recipes = {recipe: cells for (name, recipe), cells in runs.items() if name == init}

@@ -2,8 +2,9 @@
 # Issue 15: choose each init's adaptation recipe on held-out goals of the meta-training tasks, never on the test tasks.
 # 1. a selection set: 3 of ML10's training tasks as valid tasks, at another set seed, so their goal variations are not
 #    the ones pre-training saw (seed 0's);
-# 2. a grid of recipes (optimiser, lr, steps, weight decay) adapted on K = 10, 25, 100 disagreement-chosen queries of
-#    each selection task, no prior data, seeds 0 and 1 (grids below): fresh weights, and each meta-init in INITS;
+# 2. a grid of recipes (optimiser, lr, steps, weight decay) adapted on K = 10, 25, 100 queries of each selection task
+#    chosen by each query-selection method in METHODS, no prior data, seeds 0 and 1 (grids below): fresh weights, and
+#    each meta-init in INITS;
 # 3. scripts/adapt_recipes.py ranks the recipes per init (runs/select/recipes.csv; its last line: the best per init).
 #   bash scripts/select_adaptation.sh                                   # fresh weights only
 #   INITS="runs/meta-twins/pretrain/maml-all/reward_ensemble.safetensors" bash scripts/select_adaptation.sh
@@ -14,8 +15,8 @@ RP="$PY -m pipeline.cli"   # this checkout's pipeline (a worktree's, when run fr
 SET=${SET:-data/preference_sets/select-seed1}
 TASKS=${TASKS:-reach-v3,drawer-close-v3,pick-place-v3}
 OUT=${OUT:-runs/select}
-SWEEP="dataset_root=$SET task=$TASKS num_queries=${KS:-10,25,100} prior=none seed=${SEEDS:-0,1}"
-RUN_DIR='${task}/${optimizer}-lr${lr}-steps${steps}-wd${weight_decay}-${adapt_layers}-K${num_queries}-seed${seed}'
+SWEEP="dataset_root=$SET task=$TASKS num_queries=${KS:-10,25,100} method=${METHODS:-disagreement} prior=none seed=${SEEDS:-0,1}"
+RUN_DIR='${task}/${optimizer}-lr${lr}-steps${steps}-wd${weight_decay}-${adapt_layers}-${method}-K${num_queries}-seed${seed}'
 
 $RP dataset root=$SET seed=1 'train_tasks=[]' "valid_tasks=[$TASKS]" num_goals=5 num_workers=${NUM_WORKERS:-1} progress=false
 

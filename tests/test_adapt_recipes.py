@@ -31,6 +31,15 @@ def test_recipes_are_ranked_per_init_by_their_mean(script):
     assert rows[1]["K25"] == pytest.approx(0.705) and rows[1]["std"] == pytest.approx(0.0502, abs=1e-3)
 
 
+def test_the_query_selection_method_is_part_of_a_recipe(script):
+    fitted_alike = _grid("maml", {("sgd", 0.01, 10): (0.6, 0.7)})
+    uniform = [{**result, "method": "uniform", "post_adaptation/accuracy": result["post_adaptation/accuracy"] + 0.1}
+               for result in fitted_alike]
+    rows = script.recipe_rows(fitted_alike + uniform, "post_adaptation/accuracy")
+    assert [(row["method"], row["cells"]) for row in rows] == [("uniform", 8), ("disagreement", 8)]
+    assert rows[0]["mean"] == pytest.approx(rows[1]["mean"] + 0.1)
+
+
 def test_a_recipe_missing_cells_is_refused(script):
     results = _grid("scratch", {("sgd", 0.01, 75): (0.6, 0.7), ("adam", 0.001, 300): (0.8, 0.9)})
     results = [r for r in results if not (r["optimizer"] == "adam" and r["task"] == "push-v3")]
@@ -45,6 +54,6 @@ def test_main_writes_the_table_and_the_best_recipe_per_init(script, tmp_path, ca
     script.main(["--runs", str(tmp_path / "runs" / "**"), "--out", str(tmp_path / "recipes.csv")])
     best = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert best["scratch"]["optimizer"] == "sgd" and best["scratch"]["mean"] == pytest.approx(0.655)
-    assert (tmp_path / "recipes.csv").read_text().splitlines()[0].startswith("init,optimizer,lr,steps,weight_decay,adapt_layers,learned_lr,mean")
+    assert (tmp_path / "recipes.csv").read_text().splitlines()[0].startswith("init,optimizer,lr,steps,weight_decay,adapt_layers,learned_lr,method,mean")
     with pytest.raises(SystemExit, match="matches no folder"):
         script.main(["--runs", str(tmp_path / "none" / "**"), "--out", str(tmp_path / "x.csv")])
