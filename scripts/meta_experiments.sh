@@ -3,7 +3,7 @@
 # 1. pre-train a reward ensemble with each algorithm in ALGORITHMS on the set's train tasks
 #    (CPU-sized: about 8 minutes each on one core; outer_steps are overridable below);
 # 2. adapt each meta-init and the two from-scratch baselines to every test task in TASKS from K in KS queries,
-#    for each prior mode in PRIORS and seed in SEEDS:
+#    chosen by the query-selection METHOD, for each prior mode in PRIORS and seed in SEEDS:
 #    - scratch: fresh weights, the report's adaptation (75 SGD steps at 0.01);
 #    - scratch-adam: fresh weights, the strong recipe STRONG (chosen by scripts/select_adaptation.sh on held-out
 #      goals of training tasks, never on the test tasks: runs/select/recipes.csv);
@@ -23,6 +23,9 @@ SET=${SET:-data/preference_sets/seed0}
 TASKS=${TASKS:-door-close-v3,drawer-open-v3,lever-pull-v3,shelf-place-v3,sweep-into-v3}   # ML10's five test tasks
 KS=${KS:-10,25,50,100,200}
 PRIORS=${PRIORS:-none,reweighted}
+METHOD=${METHOD:-disagreement}   # the query selection: uniform | disagreement | entropy (its cells are marked done apart)
+$PY -c 'import sys; from pipeline.preferences.query_selection import QUERY_METHODS as known
+sys.exit(None if sys.argv[1] in known else "METHOD=" + sys.argv[1] + ": the query selection must be one of " + ", ".join(known))' "$METHOD"
 SEEDS=${SEEDS:-0 1 2}
 ALGORITHMS=${ALGORITHMS:-maml reptile iterated_maml}
 OUT=${OUT:-runs/meta}
@@ -50,11 +53,11 @@ done
 
 # 2. adaptation: one sweep over K and prior per (init, task, seed), skipped once done
 adapt_cell() {  # name init recipe task seed
-  local done=$OUT/adapt/.done/$1-$4-seed$5
+  local done=$OUT/adapt/.done/$METHOD/$1-$4-seed$5
   [ -f "$done" ] && return 0
-  $RP adapt -m dataset_root=$SET init=$2 $3 task=$4 num_queries=$KS prior=$PRIORS seed=$5 \
+  $RP adapt -m dataset_root=$SET init=$2 $3 task=$4 num_queries=$KS method=$METHOD prior=$PRIORS seed=$5 \
       "out=$OUT/adapt/\${task}/$1/\${method}-K\${num_queries}-\${prior}-seed\${seed}" \
-      hydra.sweep.dir=$OUT/adapt-multirun/$1-$4-seed$5 hydra/launcher=$LAUNCHER $LAUNCHER_ARGS
+      hydra.sweep.dir=$OUT/adapt-multirun/$METHOD/$1-$4-seed$5 hydra/launcher=$LAUNCHER $LAUNCHER_ARGS
   mkdir -p "$(dirname "$done")" && echo "$KS $PRIORS" > "$done"
 }
 for task in ${TASKS//,/ }; do
