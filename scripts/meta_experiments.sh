@@ -11,9 +11,11 @@
 #      where that differs (plot-adapt names an init by its recipe: maml, maml-10steps, maml-lr0.1-last);
 # 3. held-out accuracy against K per init and prior (mean ± std over seeds), and the queries saved.
 # Every step resumes: pretrain from its checkpoint; adaptation per (init, task, seed) cell, whose sweep over K and prior
-# is skipped once it has finished (a cell killed half-way is redone: same seed, same pairs, same result.json).
+# is skipped once it has finished with the same KS and PRIORS (a cell killed half-way is redone: same seed, same pairs,
+# same result.json).
 #   SET=data/preference_sets/seed0 bash scripts/meta_experiments.sh
 #   PRIORS=none KS=10,25 TASKS=door-close-v3 bash scripts/meta_experiments.sh   # a part of the grid
+#   METHOD=uniform CELLS="scratch-adam selected" bash scripts/meta_experiments.sh   # uniform queries, two inits only
 #   LAUNCHER=joblib bash scripts/meta_experiments.sh   # step 2's adapt runs side by side (README: Scaling out)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -34,6 +36,7 @@ LAUNCHER_ARGS=${LAUNCHER_ARGS:-}   # its settings, e.g. hydra.launcher.n_jobs=2 
 REPORT="optimizer=sgd steps=75 lr=0.01 weight_decay=0"   # the report's adaptation
 STRONG=${STRONG:-"optimizer=adam steps=300 lr=0.001 weight_decay=0.0001"}   # replace with runs/select/recipes.csv's best for scratch
 INIT_RECIPE=${INIT_RECIPE:-$REPORT}   # replace with runs/select/recipes.csv's best for the meta-init
+CELLS=${CELLS:-scratch scratch-adam report selected}   # which of the adaptations below to run per (task, seed)
 # CPU-sized pre-training by default: 5 tasks x (32 support + 32 query) pairs per outer step (the report: 64 + 64);
 # measured CPU s per outer step (benchmarks/meta_step.py --pairs 32): maml 0.75, reptile (5 inner) 0.94,
 # iterated MAML (3 inner) 1.64, so each run below is about 7-8 min of one core (wall time grows with load).
@@ -54,19 +57,20 @@ done
 # 2. adaptation: one sweep over K and prior per (init, task, seed), skipped once done
 adapt_cell() {  # name init recipe task seed
   local done=$OUT/adapt/.done/$METHOD/$1-$4-seed$5
-  [ -f "$done" ] && return 0
+  [ "$(cat "$done" 2> /dev/null)" = "$KS $PRIORS" ] && return 0   # done with these Ks and priors
   $RP adapt -m dataset_root=$SET init=$2 $3 task=$4 num_queries=$KS method=$METHOD prior=$PRIORS seed=$5 \
       "out=$OUT/adapt/\${task}/$1/\${method}-K\${num_queries}-\${prior}-seed\${seed}" \
       hydra.sweep.dir=$OUT/adapt-multirun/$METHOD/$1-$4-seed$5 hydra/launcher=$LAUNCHER $LAUNCHER_ARGS
   mkdir -p "$(dirname "$done")" && echo "$KS $PRIORS" > "$done"
 }
+wanted() { [[ " $CELLS " == *" $1 "* ]]; }
 for task in ${TASKS//,/ }; do
   for seed in $SEEDS; do
-    adapt_cell scratch scratch "$REPORT" $task $seed
-    adapt_cell scratch-adam scratch "$STRONG" $task $seed
+    wanted scratch && adapt_cell scratch scratch "$REPORT" $task $seed
+    wanted scratch-adam && adapt_cell scratch-adam scratch "$STRONG" $task $seed
     for algorithm in $ALGORITHMS; do
-      adapt_cell $algorithm $OUT/pretrain/$algorithm/reward_ensemble.safetensors "$REPORT" $task $seed
-      [ "$INIT_RECIPE" = "$REPORT" ] || \
+      wanted report && adapt_cell $algorithm $OUT/pretrain/$algorithm/reward_ensemble.safetensors "$REPORT" $task $seed
+      wanted selected && [ "$INIT_RECIPE" != "$REPORT" ] && \
         adapt_cell $algorithm-selected $OUT/pretrain/$algorithm/reward_ensemble.safetensors "$INIT_RECIPE" $task $seed
     done
   done
