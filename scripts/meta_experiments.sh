@@ -37,6 +37,10 @@ REPORT="optimizer=sgd steps=75 lr=0.01 weight_decay=0"   # the report's adaptati
 STRONG=${STRONG:-"optimizer=adam steps=300 lr=0.001 weight_decay=0.0001"}   # replace with runs/select/recipes.csv's best for scratch
 INIT_RECIPE=${INIT_RECIPE:-$REPORT}   # replace with runs/select/recipes.csv's best for the meta-init
 CELLS=${CELLS:-scratch scratch-adam report selected}   # which of the adaptations below to run per (task, seed)
+for cell in $CELLS; do
+  case $cell in scratch|scratch-adam|report|selected) ;;
+    *) echo "CELLS has $cell: each must be one of scratch, scratch-adam, report, selected" >&2; exit 2;; esac
+done
 # CPU-sized pre-training by default: 5 tasks x (32 support + 32 query) pairs per outer step (the report: 64 + 64);
 # measured CPU s per outer step (benchmarks/meta_step.py --pairs 32): maml 0.75, reptile (5 inner) 0.94,
 # iterated MAML (3 inner) 1.64, so each run below is about 7-8 min of one core (wall time grows with load).

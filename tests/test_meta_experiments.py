@@ -1,15 +1,20 @@
-"""scripts/meta_experiments.sh refuses a bad query-selection method before any pre-training starts."""
+"""scripts/meta_experiments.sh refuses a bad query-selection method or cell name before any pre-training starts."""
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "meta_experiments.sh"
 
 
-def test_an_unknown_query_selection_method_is_refused_in_one_line_before_any_work(tmp_path):
+@pytest.mark.parametrize("setting, message", [
+    ({"METHOD": "random"}, "METHOD=random: the query selection must be one of uniform, disagreement, entropy"),
+    ({"CELLS": "scratch-adm selected"}, "CELLS has scratch-adm: each must be one of scratch, scratch-adam, report, selected"),
+])
+def test_a_bad_setting_is_refused_in_one_line_before_any_work(tmp_path, setting, message):
     run = subprocess.run(["bash", str(SCRIPT)], capture_output=True, text=True, timeout=120,
-                         env={"PATH": "/usr/bin:/bin", "PYTHON": sys.executable, "METHOD": "random",
-                              "OUT": str(tmp_path / "meta")})
+                         env={"PATH": "/usr/bin:/bin", "PYTHON": sys.executable, "OUT": str(tmp_path / "meta"), **setting})
     assert run.returncode != 0
-    assert run.stderr.strip() == "METHOD=random: the query selection must be one of uniform, disagreement, entropy"
+    assert run.stderr.strip() == message
     assert not (tmp_path / "meta").exists()
