@@ -1,0 +1,33 @@
+alpha_init: 0.1
+alpha_loss: cleanrl
+alpha_lr: null
+batch_size: 256
+buffer_size: 100000
+checkpoint_every: 10000
+critic_layer_norm: true
+entropy_k: 5
+env:
+  task: sweep-into-v3
+eval_episodes: 4
+eval_every: 10000
+expert_episodes: 0
+expert_fraction: null
+frames_per_batch: 200
+gamma: 0.99
+hidden:
+- 256
+- 256
+init_random_frames: 2000
+lr: 0.0003
+max_reward: null
+n_steps: 10
+name: plain-sac-ln-n10
+num_envs: 4
+run_dir: runs/sac-gt/sweep-into-v3/plain-sac-tau0.05-n10-ln-seed3
+seed: 3
+task: sweep-into-v3
+tau: 0.05
+total_frames: 300000
+unsupervised_frames: 0
+update_order: sequential
+utd_ratio: 0.5
