@@ -40,6 +40,9 @@ __all__ = ["main", "COMMANDS"]
 
 CONFIG_MODULE = "configs"
 HYDRA_FLAGS = {"-m", "--multirun"}
+#: Exit code of a job stopped by SIGINT/SIGTERM before its end (sysexits' EX_TEMPFAIL, "try again"): it saved a
+#: checkpoint and the same command resumes it, but a script that goes on under ``set -e`` must not take it as done.
+STOPPED = 75
 
 
 class ConfigError(ValueError):
@@ -75,6 +78,7 @@ def _run_train(cfg) -> None:
     tasks = ", ".join(cfg.env.run_tasks)
     print(f"{'SAC' if sac else 'PPO'} on {tasks}: {state} at {frames} of {total} frames; "
           f"logs, checkpoints, config in {cfg.run_dir}")
+    _exit_if_stopped(frames < total)
 
 
 def _run_dataset(cfg) -> None:
@@ -91,8 +95,10 @@ def _run_train_reward(cfg) -> None:
 
     run = train_reward_from_scratch(cfg)
     last = run.history[-1]
-    print(f"trained a reward ensemble on {cfg.num_train_pairs} pairs of {cfg.task} for {last['epoch']} epochs: "
+    state = "" if last["epoch"] >= cfg.epochs else f" (stopped before {cfg.epochs}: the same command resumes)"
+    print(f"trained a reward ensemble on {cfg.num_train_pairs} pairs of {cfg.task} for {last['epoch']} epochs{state}: "
           f"held-out accuracy {last['val/accuracy']:.3f}; checkpoint, queries and log.csv in {cfg.out}")
+    _exit_if_stopped(last["epoch"] < cfg.epochs)
 
 
 def _run_pretrain(cfg) -> None:
@@ -105,6 +111,13 @@ def _run_pretrain(cfg) -> None:
     print(f"meta-trained a reward ensemble with {cfg.algorithm} for {last['step']} outer steps{state}: query accuracy "
           f"{last['train/pre_adaptation/accuracy']:.3f} pre, {last['train/post_adaptation/accuracy']:.3f} post adaptation"
           f"{valid}; checkpoint, queries, log.csv and valid.csv in {cfg.out}")
+    _exit_if_stopped(last["step"] < cfg.outer_steps)
+
+
+def _exit_if_stopped(stopped: bool) -> None:
+    """A job that a signal stopped before its end exits :data:`STOPPED`, not 0, once it has said where it is."""
+    if stopped:
+        raise SystemExit(STOPPED)
 
 
 def _run_adapt(cfg) -> None:

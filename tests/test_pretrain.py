@@ -2,8 +2,10 @@
 import csv
 import json
 import shutil
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 import torch
@@ -11,7 +13,7 @@ from tensordict import TensorDict
 from torchrl.trainers import Trainer
 
 import pipeline.meta.pretrain as pretrain_module
-from pipeline.cli import main
+from pipeline.cli import STOPPED, main
 from pipeline.config import PretrainConfig
 from pipeline.data import PreferenceSetRecipe, build_preference_set
 from pipeline.data.preference_sets import SET_SCHEMA
@@ -235,6 +237,29 @@ def test_pretrain_command(dataset_root, tmp_path):
     assert "valid post-adaptation accuracy" in result.stdout
     assert len(_rows(out / "log.csv")) == 4 and len(_rows(out / "valid.csv")) == 2
     assert RewardEnsemble.from_checkpoint(out / "reward_ensemble.safetensors").architecture.hidden_dim == 8
+
+
+def test_a_run_stopped_by_sigterm_checkpoints_and_exits_75_so_a_script_does_not_go_on(dataset_root, tmp_path):
+    """Exit 0 after a stop let ``set -e`` scripts adapt an unfinished init; a stop is "try again" (75) instead."""
+    out = tmp_path / "stopped"
+    job = subprocess.Popen(
+        [sys.executable, "-m", "pipeline.cli", "pretrain", f"dataset_root={dataset_root}", f"segment_length={K}",
+         "pairs_per_task=30", "support_pairs=8", "query_pairs=8", "hidden_dim=8", "tasks_per_step=2",
+         "outer_steps=100000", "valid_every=1000", "heldout_episode_fraction=0.34", "checkpoint_every=2",
+         f"out={out}", "progress=false"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+    )
+    deadline = time.monotonic() + 240
+    while not any((out / "checkpoints").glob("checkpoint-*")):  # the outer loop, and its signal handler, are running
+        assert job.poll() is None and time.monotonic() < deadline, job.communicate()
+        time.sleep(0.2)
+    job.send_signal(signal.SIGTERM)
+    stdout, stderr = job.communicate(timeout=120)
+    assert job.returncode == STOPPED, stderr[-2000:]
+    assert "(stopped before 100000: the same command resumes)" in stdout
+    steps = int(_rows(out / "log.csv")[-1]["step"])
+    saved = [int(path.name.removeprefix("checkpoint-")) for path in (out / "checkpoints").glob("checkpoint-*")]
+    assert 2 <= steps < 100000 and max(saved) == steps  # the step it stopped at, not the last checkpoint_every
 
 
 def test_a_set_whose_train_data_is_not_built_yet_is_a_one_line_error(dataset_root, tmp_path, monkeypatch, capsys):
