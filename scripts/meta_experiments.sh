@@ -17,6 +17,8 @@
 #   PRIORS=none KS=10,25 TASKS=door-close-v3 bash scripts/meta_experiments.sh   # a part of the grid
 #   METHOD=uniform CELLS="scratch-adam selected" bash scripts/meta_experiments.sh   # uniform queries, two inits only
 #   LAUNCHER=joblib bash scripts/meta_experiments.sh   # step 2's adapt runs side by side (README: Scaling out)
+#   ALGORITHMS=meta_sgd INIT_RECIPE="optimizer=sgd learned_lr=true steps=10" CELLS=selected bash scripts/meta_experiments.sh
+#       # Meta-SGD (MAML with learned per-parameter inner step sizes), adapted at its learned step sizes
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
@@ -51,7 +53,13 @@ declare -A ALGORITHM_ARGS=(
   [maml]="algorithm=maml inner_steps=1 outer_steps=${MAML_STEPS:-550}"
   [reptile]="algorithm=reptile inner_steps=5 outer_lr=0.5 outer_steps=${REPTILE_STEPS:-450}"
   [iterated_maml]="algorithm=iterated_maml inner_steps=3 outer_steps=${IMAML_STEPS:-250}"
+  [meta_sgd]="algorithm=maml inner_steps=1 learn_inner_lr=true outer_steps=${META_SGD_STEPS:-550}"
 )
+for algorithm in $ALGORITHMS; do
+  [ -n "${ALGORITHM_ARGS[$algorithm]+set}" ] || {
+    echo "ALGORITHMS has $algorithm: each must be one of $(printf '%s\n' "${!ALGORITHM_ARGS[@]}" | sort | paste -sd,)" >&2
+    exit 2; }
+done
 
 # 1. meta-inits (seed 0), each in $OUT/pretrain/<algorithm>
 for algorithm in $ALGORITHMS; do

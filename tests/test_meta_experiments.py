@@ -1,4 +1,4 @@
-"""scripts/meta_experiments.sh refuses a bad query-selection method or cell name before any pre-training starts."""
+"""scripts/meta_experiments.sh refuses a bad query-selection method, cell or algorithm name before any pre-training starts."""
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +11,7 @@ SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "meta_experiments.sh"
 @pytest.mark.parametrize("setting, message", [
     ({"METHOD": "random"}, "METHOD=random: the query selection must be one of uniform, disagreement, entropy"),
     ({"CELLS": "scratch-adm selected"}, "CELLS has scratch-adm: each must be one of scratch, scratch-adam, report, selected"),
+    ({"ALGORITHMS": "maml metasgd"}, "ALGORITHMS has metasgd: each must be one of iterated_maml,maml,meta_sgd,reptile"),
 ])
 def test_a_bad_setting_is_refused_in_one_line_before_any_work(tmp_path, setting, message):
     run = subprocess.run(["bash", str(SCRIPT)], capture_output=True, text=True, timeout=120,
