@@ -74,11 +74,12 @@ def _run_train(cfg) -> None:
     sac = isinstance(cfg, TrainSACConfig)
     trainer = (train_sac if sac else train_ppo)(cfg)
     frames, total = trainer.collected_frames, cfg.collector.total_frames
-    state = "trained" if frames >= total else "stopped (the same command resumes)"
+    stopped = frames < total
+    state = "stopped (the same command resumes)" if stopped else "trained"
     tasks = ", ".join(cfg.env.run_tasks)
     print(f"{'SAC' if sac else 'PPO'} on {tasks}: {state} at {frames} of {total} frames; "
           f"logs, checkpoints, config in {cfg.run_dir}")
-    _exit_if_stopped(frames < total)
+    _exit_if_stopped(stopped)
 
 
 def _run_dataset(cfg) -> None:
@@ -95,10 +96,11 @@ def _run_train_reward(cfg) -> None:
 
     run = train_reward_from_scratch(cfg)
     last = run.history[-1]
-    state = "" if last["epoch"] >= cfg.epochs else f" (stopped before {cfg.epochs}: the same command resumes)"
+    stopped = last["epoch"] < cfg.epochs
+    state = f" (stopped before {cfg.epochs}: the same command resumes)" if stopped else ""
     print(f"trained a reward ensemble on {cfg.num_train_pairs} pairs of {cfg.task} for {last['epoch']} epochs{state}: "
           f"held-out accuracy {last['val/accuracy']:.3f}; checkpoint, queries and log.csv in {cfg.out}")
-    _exit_if_stopped(last["epoch"] < cfg.epochs)
+    _exit_if_stopped(stopped)
 
 
 def _run_pretrain(cfg) -> None:
@@ -107,11 +109,12 @@ def _run_pretrain(cfg) -> None:
     run = pretrain_reward_model(cfg)
     last = run.history[-1]
     valid = f", valid post-adaptation accuracy {run.valid_history[-1]['val/post_adaptation/accuracy']:.3f}" if run.valid_history else ""
-    state = "" if last["step"] >= cfg.outer_steps else f" (stopped before {cfg.outer_steps}: the same command resumes)"
+    stopped = last["step"] < cfg.outer_steps
+    state = f" (stopped before {cfg.outer_steps}: the same command resumes)" if stopped else ""
     print(f"meta-trained a reward ensemble with {cfg.algorithm} for {last['step']} outer steps{state}: query accuracy "
           f"{last['train/pre_adaptation/accuracy']:.3f} pre, {last['train/post_adaptation/accuracy']:.3f} post adaptation"
           f"{valid}; checkpoint, queries, log.csv and valid.csv in {cfg.out}")
-    _exit_if_stopped(last["step"] < cfg.outer_steps)
+    _exit_if_stopped(stopped)
 
 
 def _exit_if_stopped(stopped: bool) -> None:
