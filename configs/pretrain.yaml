@@ -28,6 +28,8 @@ learn_inner_lr: false     # Meta-SGD step sizes per parameter entry (maml, itera
 tasks_per_step: 5         # meta-batch: training tasks drawn per outer step, without replacement
 exclude_tasks: null       # training tasks of the set left out, e.g. [drawer-close-v3, door-open-v3]: the reversed twins
                           # of the test tasks drawer-open-v3 and door-close-v3 (README: reward transfer); null: none
+mirror_tasks: false       # true: each training task also as its mirror image in y (pipeline.envs.mirror_y), labels
+                          # kept, so that no forward/backward prior is learned (README: reward transfer); twice the tasks
 outer_steps: 1000         # meta-updates (the report: 1000 epochs)
 
 # --- validation on the set's held-out (valid) tasks ---

@@ -19,6 +19,7 @@
 #   LAUNCHER=joblib bash scripts/meta_experiments.sh   # step 2's adapt runs side by side (README: Scaling out)
 #   ALGORITHMS=meta_sgd INIT_RECIPE="optimizer=sgd learned_lr=true steps=10" CELLS=selected bash scripts/meta_experiments.sh
 #       # Meta-SGD (MAML with learned per-parameter inner step sizes), adapted at its learned step sizes
+#   ALGORITHMS=maml_mirrored CELLS=selected bash scripts/meta_experiments.sh   # MAML on every training task and its mirror image
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
@@ -54,6 +55,7 @@ declare -A ALGORITHM_ARGS=(
   [reptile]="algorithm=reptile inner_steps=5 outer_lr=0.5 outer_steps=${REPTILE_STEPS:-450}"
   [iterated_maml]="algorithm=iterated_maml inner_steps=3 outer_steps=${IMAML_STEPS:-250}"
   [meta_sgd]="algorithm=maml inner_steps=1 learn_inner_lr=true outer_steps=${META_SGD_STEPS:-550}"
+  [maml_mirrored]="algorithm=maml inner_steps=1 mirror_tasks=true outer_steps=${MAML_STEPS:-550}"   # every task also mirrored in y
 )
 for algorithm in $ALGORITHMS; do
   [ -n "${ALGORITHM_ARGS[$algorithm]+set}" ] || {

@@ -6,6 +6,7 @@ from torchrl.envs.utils import check_env_specs
 
 from pipeline.envs import (
     GOAL_SLICE,
+    MIRROR_PLANE_Y,
     NUM_GOALS,
     TASKS,
     check_task,
@@ -13,6 +14,7 @@ from pipeline.envs import (
     make_batched_env,
     make_env,
     make_gym_env,
+    mirror_y,
 )
 
 
@@ -131,6 +133,25 @@ def test_random_goal_per_reset_is_seeded():
     env.set_seed(5)
     assert [env.reset()["goal_index"].item() for _ in range(6)] == goals
     assert len(set(goals)) > 1 and all(0 <= g < NUM_GOALS for g in goals)
+
+
+def test_mirror_y_turns_a_forward_move_into_a_backward_one_and_is_its_own_inverse():
+    env = make_env("reach-v3", seed=0, max_episode_steps=10)
+    forward = torch.tensor([0.0, 1.0, 0.0, 0.0])
+    td = env.rollout(10, policy=lambda td: td.set("action", forward.clone()))
+    observation, action = mirror_y(td["observation"], td["action"])
+    hand_y, mirrored_hand_y = td["observation"][:, 1], observation[:, 1]
+    assert (hand_y.diff() > 0).all() and (mirrored_hand_y.diff() < 0).all()
+    torch.testing.assert_close(mirrored_hand_y, 2 * MIRROR_PLANE_Y - hand_y)
+    assert (action[:, 1] == -1).all() and torch.equal(action[:, [0, 2, 3]], td["action"][:, [0, 2, 3]])
+    untouched = [i for i in range(39) if i not in (1, 5, 12, 19, 23, 30, 37)]
+    assert torch.equal(observation[:, untouched], td["observation"][:, untouched])
+    assert (td["observation"][:, 12] == 0).all() and (observation[:, 12] == 0).all()  # reach-v3 has no second object
+    twice = mirror_y(*mirror_y(td["observation"], td["action"]))
+    torch.testing.assert_close(twice[0], td["observation"])
+    torch.testing.assert_close(twice[1], td["action"])
+    with pytest.raises(ValueError, match=r"^mirror_y takes Meta-World observations \(39\) and actions \(4\), got 43 and 4$"):
+        mirror_y(torch.zeros(2, 43), torch.zeros(2, 4))
 
 
 def test_episodes_end_by_truncation_only():

@@ -11,7 +11,7 @@ SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "meta_experiments.sh"
 @pytest.mark.parametrize("setting, message", [
     ({"METHOD": "random"}, "METHOD=random: the query selection must be one of uniform, disagreement, entropy"),
     ({"CELLS": "scratch-adm selected"}, "CELLS has scratch-adm: each must be one of scratch, scratch-adam, report, selected"),
-    ({"ALGORITHMS": "maml metasgd"}, "ALGORITHMS has metasgd: each must be one of iterated_maml,maml,meta_sgd,reptile"),
+    ({"ALGORITHMS": "maml metasgd"}, "ALGORITHMS has metasgd: each must be one of iterated_maml,maml,maml_mirrored,meta_sgd,reptile"),
 ])
 def test_a_bad_setting_is_refused_in_one_line_before_any_work(tmp_path, setting, message):
     run = subprocess.run(["bash", str(SCRIPT)], capture_output=True, text=True, timeout=120,

@@ -52,6 +52,10 @@ def test_init_labels_name_the_pretrain_algorithm_or_folder(adapt_runs):
     excluding.mkdir()
     (excluding / "config.yaml").write_text("algorithm: maml\nexclude_tasks: [drawer-close-v3, door-open-v3]\n")
     assert init_label(str(excluding / "reward_ensemble.safetensors")) == "maml-without-drawer-close-door-open"
+    mirroring = adapt_runs / "pretrain" / "maml_mirrored"
+    mirroring.mkdir()
+    (mirroring / "config.yaml").write_text("algorithm: maml\nmirror_tasks: true\n")
+    assert init_label(str(mirroring / "reward_ensemble.safetensors"), steps=10) == "maml-mirrored-10steps"
 
 
 def test_points_are_means_and_stds_over_seeds(adapt_runs):

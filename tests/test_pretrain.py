@@ -17,6 +17,7 @@ from pipeline.cli import STOPPED, main
 from pipeline.config import PretrainConfig
 from pipeline.data import PreferenceSetRecipe, build_preference_set
 from pipeline.data.preference_sets import SET_SCHEMA
+from pipeline.envs import MIRROR_PLANE_Y
 from pipeline.io import load_safetensors
 from pipeline.meta.pretrain import INNER_LRS_SCHEMA, preflight, pretrain_reward_model
 from pipeline.preferences import QueryTable
@@ -111,6 +112,24 @@ def test_excluded_tasks_are_left_out_of_meta_training(dataset_root, tmp_path):
         preflight(_config(dataset_root, tmp_path / "bad", exclude_tasks=["drawer-open-v3"]))
     with pytest.raises(ValueError, match="tasks_per_step=2 exceeds the 1 train tasks"):
         preflight(_config(dataset_root, tmp_path / "bad", exclude_tasks=["door-open-v3", "push-v3"]))
+
+
+def test_mirror_tasks_meta_train_on_every_task_and_its_mirror_image(dataset_root, tmp_path, monkeypatch):
+    pools, make_collector = [], pretrain_module.MetaBatchCollector
+    monkeypatch.setattr(pretrain_module, "MetaBatchCollector",
+                        lambda train_pairs, *args: pools.extend(train_pairs) or make_collector(train_pairs, *args))
+    plain = pretrain_reward_model(_config(dataset_root, tmp_path / "plain", outer_steps=2, valid_every=0, tasks_per_step=3))
+    count = len(pools)
+    run = pretrain_reward_model(_config(dataset_root, tmp_path / "run", outer_steps=2, valid_every=0, tasks_per_step=6,
+                                        mirror_tasks=True))
+    assert count == 3 and len(pools) == 3 + 6
+    for pairs, image in zip(pools[3:6], pools[6:]):
+        assert torch.equal(image["label"], pairs["label"]) and torch.equal(image["query_id"], pairs["query_id"])
+        torch.testing.assert_close(image["observation"][..., 1], 2 * MIRROR_PLANE_Y - pairs["observation"][..., 1])
+        assert torch.equal(image["action"][..., 1], -pairs["action"][..., 1])
+    assert not torch.equal(run.model.state_dict()["net.0.weight"], plain.model.state_dict()["net.0.weight"])
+    with pytest.raises(ValueError, match=r"^tasks_per_step=7 exceeds the 3 train tasks of .* \(twice that with their mirror images\)$"):
+        preflight(_config(dataset_root, tmp_path / "bad", tasks_per_step=7, mirror_tasks=True))
 
 
 def test_meta_batches_are_distinct_tasks_with_disjoint_support_and_query(dataset_root, tmp_path):

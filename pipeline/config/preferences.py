@@ -116,6 +116,7 @@ class PretrainConfig(RewardModelJob):
     checkpoint_every: int = MISSING
     progress: bool = MISSING
     exclude_tasks: Optional[List[str]] = None  # a default: settings of runs from before this key match on resume
+    mirror_tasks: bool = False  # the same: runs from before it did not mirror
 
     def __post_init__(self):
         from pipeline.meta import META_ALGORITHMS, MetaLearner

@@ -6,6 +6,7 @@ from pipeline.envs.metaworld_env import (
     ENV_BYTES,
     GOAL_SLICE,
     MAX_EPISODE_STEPS,
+    MIRROR_PLANE_Y,
     MUJOCO_STATE_KEY,
     NUM_GOALS,
     OBS_DIM,
@@ -21,13 +22,14 @@ from pipeline.envs.metaworld_env import (
     goal_variations,
     make_env,
     make_gym_env,
+    mirror_y,
     mujoco_state,
     set_mujoco_state,
 )
 
 __all__ = [
     "TASKS", "NUM_GOALS", "MAX_EPISODE_STEPS", "ENV_BYTES", "PROCESS_BYTES", "OBS_DIM", "ACTION_DIM", "GOAL_SLICE",
-    "MUJOCO_STATE_KEY", "check_task", "check_tasks", "check_episode_steps", "GoalVariation", "RecordMujocoState",
+    "MIRROR_PLANE_Y", "mirror_y", "MUJOCO_STATE_KEY", "check_task", "check_tasks", "check_episode_steps", "GoalVariation", "RecordMujocoState",
     "mujoco_state", "set_mujoco_state", "MetaWorldInfoReader", "goal_variations", "make_gym_env", "make_env",
     "goal_positions", "BatchedMetaWorldEnv", "make_batched_env", "make_multitask_env",
 ]

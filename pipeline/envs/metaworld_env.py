@@ -43,6 +43,8 @@ __all__ = [
     "OBS_DIM",
     "ACTION_DIM",
     "GOAL_SLICE",
+    "MIRROR_PLANE_Y",
+    "mirror_y",
     "MUJOCO_STATE_KEY",
     "check_task",
     "check_tasks",
@@ -62,6 +64,11 @@ NUM_GOALS = 50  # goal variations per task in MT1
 MAX_EPISODE_STEPS = 500
 OBS_DIM, ACTION_DIM = 39, 4
 GOAL_SLICE = slice(36, 39)
+#: the observation's y coordinates (forward, away from the robot's base): the hand, both objects, their copies from
+#: the previous frame, the goal
+Y_POSITIONS = (1, 5, 12, 19, 23, 30, 37)
+#: the plane ``mirror_y`` reflects about: the middle of Meta-World's default hand range in y (``SawyerXYZEnv``: 0.55-0.75)
+MIRROR_PLANE_Y = 0.65
 MUJOCO_STATE_KEY = "mujoco_state"
 #: memory of one env with its own compiled MuJoCo model and data, for the estimates checked before a run
 #: (RSS of 8 more envs, ~21-22 MiB each on reach-v3, drawer-open-v3 and pick-place-v3).
@@ -244,6 +251,32 @@ _INFO_KEYS: dict[str, tuple[torch.dtype, int]] = {"success": (torch.float32, 1),
 
 def _info_keys(state_size: int) -> dict[str, tuple[torch.dtype, int]]:
     return _INFO_KEYS | ({MUJOCO_STATE_KEY: (torch.float32, state_size)} if state_size else {})
+
+
+def mirror_y(observation: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The same steps with forward and backward swapped: every y coordinate reflected about ``y = MIRROR_PLANE_Y``,
+    the action's y negated; zero entries (an absent second object) stay zero, quaternions are kept (tasks write them
+    in two conventions).
+
+    A task mirrored so rewards moving towards the base where the original rewards moving away: meta-training on both
+    keeps a meta-init from carrying one direction onto a test task that rewards the other (README, "Why the
+    meta-inits start below chance").
+
+    Examples:
+        >>> obs, act = torch.zeros(39), torch.tensor([0.1, 0.2, 0.3, 1.0])
+        >>> obs[1], obs[5] = 0.70, 0.80
+        >>> mirrored_obs, mirrored_act = mirror_y(obs, act)
+        >>> [round(v, 2) for v in mirrored_obs[[1, 5, 12]].tolist()], [round(v, 2) for v in mirrored_act.tolist()]
+        ([0.6, 0.5, 0.0], [0.1, -0.2, 0.3, 1.0])
+    """
+    if observation.shape[-1] != OBS_DIM or action.shape[-1] != ACTION_DIM:
+        raise ValueError(f"mirror_y takes Meta-World observations ({OBS_DIM}) and actions ({ACTION_DIM}), got "
+                         f"{observation.shape[-1]} and {action.shape[-1]}")
+    observation, action = observation.clone(), action.clone()
+    y = observation[..., Y_POSITIONS]
+    observation[..., Y_POSITIONS] = torch.where(y == 0, y, 2 * MIRROR_PLANE_Y - y)
+    action[..., 1] = -action[..., 1]
+    return observation, action
 
 
 class MetaWorldInfoReader(BaseInfoDictReader):

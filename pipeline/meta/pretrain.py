@@ -6,7 +6,8 @@ validation tasks' adaptation and held-out pairs, the ensemble and its
 :class:`~pipeline.meta.MetaLearner`, then TorchRL's ``Trainer`` (:func:`make_pretrain_trainer`)
 and its resume point. The Trainer's "collector" is :class:`MetaBatchCollector`: each outer
 step draws ``tasks_per_step`` training tasks and, per task, disjoint support and query
-minibatches from its pairs, with one seeded generator whose state is checkpointed. The
+minibatches from its pairs, with one seeded generator whose state is checkpointed (with
+``mirror_tasks``, each training task's mirror image in y is one more task: :func:`mirrored`). The
 learner is the Trainer's loss module: its ``loss_meta`` has the meta-gradient as its
 gradient, so ``DefaultOptimizationStepper`` (backward, ``grad_norm``, the outer optimiser's
 step) is one outer step. Files in ``out``::
@@ -62,13 +63,15 @@ from pipeline.meta.algorithms import MetaLearner, adapt, meta_batch
 from pipeline.preferences import HS22_DISCOUNT, QueryTable, gather_segments, label_pairs, make_teacher, split_episodes
 from pipeline.rewards.bradley_terry import evaluate_reward_model
 from pipeline.devices import resolve_device
+from pipeline.envs import mirror_y
 from pipeline.rewards.model import RewardArchitecture, RewardEnsemble
 from pipeline.runs import CHECKPOINTS, SeededBatches, checkpoint_frames, logged_rows, open_run, refuse_unsafe_checkpoint, resume, seeded_generator
 
 if TYPE_CHECKING:
     from pipeline.config import PretrainConfig
 
-__all__ = ["PretrainRun", "INNER_LRS_SCHEMA", "MetaBatchCollector", "load_inner_lrs", "make_pretrain_trainer", "meta_training_tasks", "preflight", "pretrain_reward_model"]
+__all__ = ["PretrainRun", "INNER_LRS_SCHEMA", "MetaBatchCollector", "load_inner_lrs", "make_pretrain_trainer", "meta_training_tasks",
+           "mirrored", "preflight", "pretrain_reward_model"]
 
 INNER_LRS_SCHEMA = "rewardpipe.inner_lrs.v1"
 MODEL, INNER_LRS, INITS = "reward_ensemble.safetensors", "inner_lrs.safetensors", "inits"
@@ -166,6 +169,12 @@ def _gather(cfg: PretrainConfig, split: str, tables: list[QueryTable]) -> dict[s
         episodes = load_task_episodes(cfg.dataset_root, split, task)
         pairs[task] = [gather_segments(episodes, table.for_task(task), cfg.segment_length) for table in tables]
     return pairs
+
+
+def mirrored(pairs: TensorDictBase) -> TensorDictBase:
+    """A task's pairs as its mirror image in y (:func:`~pipeline.envs.mirror_y`), the labels kept: one more training task."""
+    observation, action = mirror_y(pairs["observation"], pairs["action"])
+    return pairs.clone().set("observation", observation).set("action", action)
 
 
 def _task_batches(train_pairs: list[TensorDictBase], cfg: PretrainConfig, sampler: torch.Generator) -> list[tuple]:
@@ -338,6 +347,8 @@ def pretrain_reward_model(cfg: PretrainConfig) -> PretrainRun:
             adapt_queries, heldout_queries = QueryTable.load(out / ADAPT_QUERIES), QueryTable.load(out / HELDOUT_QUERIES)
     device = resolve_device(cfg.device)
     train_pairs = [pairs.to(device) for (pairs,) in _gather(cfg, "train", [train_queries]).values()]
+    if cfg.mirror_tasks:
+        train_pairs += [mirrored(pairs) for pairs in train_pairs]
     valid_pairs = {task: [pairs.to(device) for pairs in tables]
                    for task, tables in (_gather(cfg, "valid", [adapt_queries, heldout_queries]) if valid_tasks else {}).items()}
 
@@ -368,9 +379,9 @@ def preflight(cfg: PretrainConfig) -> None:
     if not tasks:
         raise DatasetError(f"preference set {cfg.dataset_root} has no train tasks to meta-train on "
                            f"(exclude_tasks={cfg.exclude_tasks})")
-    if cfg.tasks_per_step > len(tasks):
+    if cfg.tasks_per_step > len(tasks) * (2 if cfg.mirror_tasks else 1):
         raise ValueError(f"tasks_per_step={cfg.tasks_per_step} exceeds the {len(tasks)} train tasks "
-                         f"of {cfg.dataset_root} meta-trained on")
+                         f"of {cfg.dataset_root} meta-trained on" + (" (twice that with their mirror images)" if cfg.mirror_tasks else ""))
     if cfg.valid_every and not recipe.valid_tasks:
         raise DatasetError(f"preference set {cfg.dataset_root} has no valid tasks; set valid_every=0 to skip validation")
     check_preference_data(cfg.dataset_root, ["train"], tasks, cfg.segment_length, recipe)

@@ -111,7 +111,7 @@ def init_label(init: str, optimizer: str = "sgd", adapt_layers: str = "all", lr:
         algorithm, excluded = settings.get("algorithm"), settings.get("exclude_tasks")
         if algorithm:
             without = f"-without-{'-'.join(task.removesuffix('-v3') for task in excluded)}" if excluded else ""
-            return algorithm + without + suffix
+            return algorithm + ("-mirrored" if settings.get("mirror_tasks") else "") + without + suffix
     return Path(init).parent.name + suffix
 
 
