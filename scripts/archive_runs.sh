@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Keeps what the README's tables and figures are read from in git, so that a lost runs/ folder does not take the
 # evidence with it: every run's config and scalar logs (rewardpipe train), result.json (adapt), log.csv and valid.csv
-# (pretrain) and, with --inits, each pretrain run's final meta-init (about 1 MB). Checkpoints and buffers stay out.
+# (pretrain) and, with --inits, each pretrain run's final meta-init (about 1 MB; Meta-SGD's learned step sizes beside it,
+# which adapt reads with learned_lr=true). Checkpoints and buffers stay out.
 # The archive mirrors runs/, so the README's commands read it with runs/ replaced by docs/results/.
 #   bash scripts/archive_runs.sh runs/sac-feedback-n10 runs/meta-full/adapt
 #   bash scripts/archive_runs.sh --inits runs/meta-full/pretrain
@@ -11,7 +12,7 @@ ARCHIVE=${ARCHIVE:-docs/results}
 patterns=(-name config.yaml -o -name result.json -o -name log.csv -o -name valid.csv -o -path '*/logs/scalars/*.csv')
 if [ "${1:-}" = "--inits" ]; then
   shift
-  patterns+=(-o -path '*/pretrain/*/reward_ensemble.safetensors')
+  patterns+=(-o -path '*/pretrain/*/reward_ensemble.safetensors' -o -path '*/pretrain/*/inner_lrs.safetensors')
 fi
 [ $# -gt 0 ] || { echo "usage: scripts/archive_runs.sh [--inits] runs/<folder>..." >&2; exit 2; }
 for folder in "$@"; do

@@ -28,6 +28,7 @@ def test_the_archive_mirrors_configs_scalars_and_results_without_checkpoints(tmp
     pretrain = tmp_path / "runs" / "pretrain" / "maml"
     _write(pretrain / "valid.csv")
     _write(pretrain / "reward_ensemble.safetensors", "weights")
+    _write(pretrain / "inner_lrs.safetensors", "step sizes")
     _write(pretrain / "inits" / "step-000100" / "reward_ensemble.safetensors")
 
     done = _archive(tmp_path, "runs/sac", "runs/adapt", "runs/pretrain")
@@ -39,6 +40,7 @@ def test_the_archive_mirrors_configs_scalars_and_results_without_checkpoints(tmp
 
     assert _archive(tmp_path, "--inits", "runs/pretrain").returncode == 0
     assert (tmp_path / "kept" / "pretrain/maml/reward_ensemble.safetensors").read_text() == "weights"
+    assert (tmp_path / "kept" / "pretrain/maml/inner_lrs.safetensors").read_text() == "step sizes"
     assert not (tmp_path / "kept" / "pretrain/maml/inits").exists()
 
 
