@@ -19,7 +19,8 @@
 #   LAUNCHER=joblib bash scripts/meta_experiments.sh   # step 2's adapt runs side by side (README: Scaling out)
 #   ALGORITHMS=meta_sgd INIT_RECIPE="optimizer=sgd learned_lr=true steps=10" CELLS=selected bash scripts/meta_experiments.sh
 #       # Meta-SGD (MAML with learned per-parameter inner step sizes), adapted at its learned step sizes
-#   ALGORITHMS=maml_mirrored CELLS=selected bash scripts/meta_experiments.sh   # MAML on every training task and its mirror image
+#   MIRROR=true ALGORITHMS=maml CELLS=selected bash scripts/meta_experiments.sh   # MAML on every training task and its mirror image
+#       # in y (mirror_tasks=true), its init in $OUT/pretrain/maml_mirrored, its cells maml_mirrored-*
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
@@ -33,6 +34,12 @@ $PY -c 'import sys; from pipeline.preferences.query_selection import QUERY_METHO
 sys.exit(None if sys.argv[1] in known else "METHOD=" + sys.argv[1] + ": the query selection must be one of " + ", ".join(known))' "$METHOD"
 SEEDS=${SEEDS:-0 1 2}
 ALGORITHMS=${ALGORITHMS:-maml reptile iterated_maml}
+MIRROR=${MIRROR:-false}   # true: each algorithm meta-trains on every training task and its mirror image (mirror_tasks=true)
+case $MIRROR in
+  true) MIRRORED=_mirrored;;   # the folder and cell names: <algorithm>_mirrored
+  false) MIRRORED=;;
+  *) echo "MIRROR=$MIRROR: must be true or false" >&2; exit 2;;
+esac
 OUT=${OUT:-runs/meta}
 LAUNCHER=${LAUNCHER:-basic}   # Hydra's launcher of the adapt sweeps: basic (one run after another) | joblib | ray | ray_cluster
 LAUNCHER_ARGS=${LAUNCHER_ARGS:-}   # its settings, e.g. hydra.launcher.n_jobs=2 (joblib's default: every core)
@@ -55,7 +62,6 @@ declare -A ALGORITHM_ARGS=(
   [reptile]="algorithm=reptile inner_steps=5 outer_lr=0.5 outer_steps=${REPTILE_STEPS:-450}"
   [iterated_maml]="algorithm=iterated_maml inner_steps=3 outer_steps=${IMAML_STEPS:-250}"
   [meta_sgd]="algorithm=maml inner_steps=1 learn_inner_lr=true outer_steps=${META_SGD_STEPS:-550}"
-  [maml_mirrored]="algorithm=maml inner_steps=1 mirror_tasks=true outer_steps=${MAML_STEPS:-550}"   # every task also mirrored in y
 )
 for algorithm in $ALGORITHMS; do
   [ -n "${ALGORITHM_ARGS[$algorithm]+set}" ] || {
@@ -65,7 +71,7 @@ done
 
 # 1. meta-inits (seed 0), each in $OUT/pretrain/<algorithm>
 for algorithm in $ALGORITHMS; do
-  $RP pretrain $PRETRAIN ${ALGORITHM_ARGS[$algorithm]} out=$OUT/pretrain/$algorithm
+  $RP pretrain $PRETRAIN ${ALGORITHM_ARGS[$algorithm]} ${MIRRORED:+mirror_tasks=true} out=$OUT/pretrain/$algorithm$MIRRORED
 done
 
 # 2. adaptation: one sweep over K and prior per (init, task, seed), skipped once done
@@ -83,9 +89,10 @@ for task in ${TASKS//,/ }; do
     wanted scratch && adapt_cell scratch scratch "$REPORT" $task $seed
     wanted scratch-adam && adapt_cell scratch-adam scratch "$STRONG" $task $seed
     for algorithm in $ALGORITHMS; do
-      wanted report && adapt_cell $algorithm $OUT/pretrain/$algorithm/reward_ensemble.safetensors "$REPORT" $task $seed
+      init=$OUT/pretrain/$algorithm$MIRRORED/reward_ensemble.safetensors
+      wanted report && adapt_cell $algorithm$MIRRORED $init "$REPORT" $task $seed
       wanted selected && [ "$INIT_RECIPE" != "$REPORT" ] && \
-        adapt_cell $algorithm-selected $OUT/pretrain/$algorithm/reward_ensemble.safetensors "$INIT_RECIPE" $task $seed
+        adapt_cell $algorithm$MIRRORED-selected $init "$INIT_RECIPE" $task $seed
     done
   done
 done

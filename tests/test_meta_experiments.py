@@ -11,7 +11,7 @@ SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "meta_experiments.sh"
 @pytest.mark.parametrize("setting, message", [
     ({"METHOD": "random"}, "METHOD=random: the query selection must be one of uniform, disagreement, entropy"),
     ({"CELLS": "scratch-adm selected"}, "CELLS has scratch-adm: each must be one of scratch, scratch-adam, report, selected"),
-    ({"ALGORITHMS": "maml metasgd"}, "ALGORITHMS has metasgd: each must be one of iterated_maml,maml,maml_mirrored,meta_sgd,reptile"),
+    ({"ALGORITHMS": "maml metasgd"}, "ALGORITHMS has metasgd: each must be one of iterated_maml,maml,meta_sgd,reptile"),
 ])
 def test_a_bad_setting_is_refused_in_one_line_before_any_work(tmp_path, setting, message):
     run = subprocess.run(["bash", str(SCRIPT)], capture_output=True, text=True, timeout=120,
@@ -19,3 +19,23 @@ def test_a_bad_setting_is_refused_in_one_line_before_any_work(tmp_path, setting,
     assert run.returncode != 0
     assert run.stderr.strip() == message
     assert not (tmp_path / "meta").exists()
+
+
+def test_mirror_meta_trains_on_mirror_images_in_its_own_folder_and_cells(tmp_path):
+    calls, out = tmp_path / "calls", tmp_path / "meta"
+    python = tmp_path / "python"  # stands in for the pipeline: records each command, does nothing
+    python.write_text(f'#!/bin/sh\necho "$@" >> {calls}\n')
+    python.chmod(0o755)
+    run = subprocess.run(["bash", str(SCRIPT)], capture_output=True, text=True, timeout=60,
+                         env={"PATH": "/usr/bin:/bin", "PYTHON": str(python), "OUT": str(out), "MIRROR": "true",
+                              "ALGORITHMS": "maml", "CELLS": "selected", "TASKS": "door-close-v3", "SEEDS": "0",
+                              "INIT_RECIPE": "optimizer=sgd lr=0.01 steps=10"})
+    assert run.returncode == 0, run.stderr
+    pretrain, adapt = [[line for line in calls.read_text().splitlines() if f"pipeline.cli {job}" in line]
+                       for job in ("pretrain", "adapt")]
+    assert len(pretrain) == 1 and pretrain[0].endswith(f"mirror_tasks=true out={out}/pretrain/maml_mirrored")
+    assert len(adapt) == 1 and f"init={out}/pretrain/maml_mirrored/reward_ensemble.safetensors" in adapt[0]
+    assert f"out={out}/adapt/${{task}}/maml_mirrored-selected/" in adapt[0]
+    bad = subprocess.run(["bash", str(SCRIPT)], capture_output=True, text=True, timeout=60,
+                         env={"PATH": "/usr/bin:/bin", "PYTHON": str(python), "OUT": str(out), "MIRROR": "yes"})
+    assert bad.returncode == 2 and bad.stderr.strip() == "MIRROR=yes: must be true or false"
