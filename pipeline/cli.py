@@ -166,8 +166,8 @@ def _run_plot_adapt(cfg) -> None:
         margins = ", ".join(f"{task} {row['init']} {row['margin']:+.3f}" for task, row in by_task.items())
         print(f"target '{target}' against {cfg.reference}: met on {len(met)} of {len(by_task)} task(s) "
               f"(best init's margin: {margins})")
-    print(f"{len(results)} adapt run(s), {len(table)} points: {len(files) - 4} figure files, table.csv, "
-          f"queries_saved.csv, targets.csv and table.md in {cfg.out}")
+    print(f"{len(results)} adapt run(s), {len(table)} points: {len([f for f in files if f.suffix in ('.png', '.pdf')])} figure files, table.csv, "
+          f"queries_saved.csv, targets.csv, differences.csv and table.md in {cfg.out}")
 
 
 #: sub-command -> the job it runs on its checked config.

@@ -6,8 +6,8 @@ import math
 import pytest
 
 from pipeline.cli import main
-from pipeline.meta.report import (AdaptPoint, QueryTarget, adapt_points, init_label, load_adapt_results, queries_needed,
-                                  report_adaptation, target_rows, targets_met)
+from pipeline.meta.report import (AdaptPoint, QueryTarget, adapt_points, difference_rows, init_label, load_adapt_results,
+                                  queries_needed, report_adaptation, target_rows, targets_met)
 
 METRIC = "post_adaptation/accuracy"
 # (init folder, K) -> accuracy per seed 0, 1, 2
@@ -95,8 +95,9 @@ def test_queries_needed_interpolates_on_log_k():
 def test_report_writes_figures_and_tables_and_queries_saved(adapt_runs):
     results = load_adapt_results(str(adapt_runs / "runs" / "adapt" / "**"), METRIC)
     files, table, saved, targets = report_adaptation(results, adapt_runs / "figures", METRIC)
-    assert sorted(path.name for path in files) == ["drawer-open-v3_none_disagreement.pdf", "drawer-open-v3_none_disagreement.png",
-                                                  "queries_saved.csv", "table.csv", "table.md", "targets.csv"]
+    assert sorted(path.name for path in files) == ["differences.csv", "drawer-open-v3_none_disagreement.pdf",
+                                                  "drawer-open-v3_none_disagreement.png", "queries_saved.csv", "table.csv",
+                                                  "table.md", "targets.csv"]
     assert targets == []  # the targets need K = 25 and 200 and prior data, which these runs lack
     assert all(path.stat().st_size > 1000 for path in files if path.suffix in (".png", ".pdf"))
     assert len(table) == 6 and table[0]["K"] == 10 and table[0][f"{METRIC}_mean"] == 0.62
@@ -143,13 +144,24 @@ def test_targets_compare_few_queries_with_the_reference_at_many_and_at_every_k()
     assert best["25 reach 100"]["door-close-v3"]["init"] == "maml" and not best["prior 10 reach 100"]["door-close-v3"]["met"]
 
 
+def test_differences_compare_each_init_with_the_reference_at_every_k_and_prior_both_ran():
+    points = (_points("door-close-v3", "none", "maml", {10: (0.6, 0.62), 25: (0.7, 0.72), 100: (0.8, 0.82)})
+              + _points("door-close-v3", "none", "maml-mirrored", {10: (0.6, 0.62), 25: (0.8, 0.82)})
+              + _points("door-close-v3", "reweighted", "maml-mirrored", {10: (0.9, 0.9)})  # no reference with this prior
+              + _points("drawer-open-v3", "none", "maml-mirrored", {10: (0.9, 0.9)}))  # nor on this task
+    rows = difference_rows(points, "maml")
+    assert [(row["init"], row["K"], row["difference"]) for row in rows] == [("maml-mirrored", 10, 0.0), ("maml-mirrored", 25, 0.1)]
+    assert rows[1]["init_mean"] == 0.81 and rows[1]["reference_mean"] == 0.71 and rows[1]["seeds"] == 2
+    assert rows[1]["p_welch"] == pytest.approx(0.0194, abs=0.001)  # t = 7.07 on 2 dof
+
+
 def test_plot_adapt_command(adapt_runs, monkeypatch, capsys):
     monkeypatch.chdir(adapt_runs)
     assert main(["plot-adapt", "runs_glob=runs/adapt/**", "out=figures/adapt"]) == 0
     out = capsys.readouterr().out
     assert "drawer-open-v3 prior none disagreement: scratch has 0.720 at K=100, maml reaches it at K=31.6" in out
     assert "scratch has 0.520 at K=10, reptile reaches it at K<=10" in out
-    assert "18 adapt run(s), 6 points: 2 figure files, table.csv, queries_saved.csv, targets.csv and table.md in figures/adapt" in out
+    assert "18 adapt run(s), 6 points: 2 figure files, table.csv, queries_saved.csv, targets.csv, differences.csv and table.md in figures/adapt" in out
     assert (adapt_runs / "figures" / "adapt" / "drawer-open-v3_none_disagreement.png").exists()
 
 

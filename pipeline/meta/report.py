@@ -17,6 +17,8 @@ needed is only known to be at most that K (``at_most: true``, saved queries a lo
 where it never reaches the target within its Ks, the K needed is empty.
 
 ``table.md`` holds the same points as one markdown table per task (init and prior against K, mean ± std).
+``differences.csv`` compares each init with the reference at every K and prior both were run at: the difference of
+their means and Welch's p over their seeds (``reference=maml-10steps`` asks whether a variant beats MAML's init).
 ``targets.csv`` checks issue 15's claims (:data:`QUERY_TARGETS`) per (task, method, init): the init's mean at a few
 queries against the reference's at many, the margin, Welch's p over their seeds, and whether it is met.
 """
@@ -38,7 +40,7 @@ from pipeline.plot import welch_p
 from pipeline.runs import RUN_CONFIG
 
 __all__ = ["AdaptPoint", "QueryTarget", "QUERY_TARGETS", "RECIPE_KEYS", "adapt_recipe", "init_label", "load_adapt_results", "adapt_points", "queries_needed",
-           "queries_saved_rows", "target_rows", "targets_met", "markdown_tables", "report_adaptation", "preflight"]
+           "queries_saved_rows", "target_rows", "difference_rows", "targets_met", "markdown_tables", "report_adaptation", "preflight"]
 
 RESULT = "result.json"
 _KEYS = ("task", "init", "method", "num_queries", "prior", "seed")
@@ -202,9 +204,7 @@ def queries_saved_rows(points: Sequence[AdaptPoint], reference: str = "scratch")
 def target_rows(points: Sequence[AdaptPoint], reference: str, targets: Sequence[QueryTarget] = QUERY_TARGETS) -> list[dict]:
     """Per target, (task, method) and init (not ``reference`` nor another from-scratch one), where both points exist:
     the two means, the init's margin over the reference, Welch's p over their seeds, and whether it is met."""
-    curves: dict[tuple, dict[int, AdaptPoint]] = {}
-    for point in points:
-        curves.setdefault((point.task, point.prior, point.method, point.init), {})[point.num_queries] = point
+    curves = _curves(points)
     rows = []
     for target in targets:
         for (task, prior, method, init), curve in sorted(curves.items()):
@@ -222,6 +222,31 @@ def target_rows(points: Sequence[AdaptPoint], reference: str, targets: Sequence[
                          "margin": round(point.mean - base.mean, 4), "p_welch": _rounded(welch_p(point.values, base.values)),
                          "lowest_margin_over_k": lowest, "seeds": min(point.seeds, base.seeds),
                          "met": point.mean >= base.mean and (lowest is None or lowest >= 0)})
+    return rows
+
+
+def _curves(points: Sequence[AdaptPoint]) -> dict[tuple, dict[int, AdaptPoint]]:
+    """The points per (task, prior, method, init), by K."""
+    curves: dict[tuple, dict[int, AdaptPoint]] = {}
+    for point in points:
+        curves.setdefault((point.task, point.prior, point.method, point.init), {})[point.num_queries] = point
+    return curves
+
+
+def difference_rows(points: Sequence[AdaptPoint], reference: str) -> list[dict]:
+    """Per (task, prior, method) and init other than ``reference``, at each K both were run at with that prior: the two
+    means, the init's difference, and Welch's p over their seeds."""
+    curves, rows = _curves(points), []
+    for (task, prior, method, init), curve in sorted(curves.items()):
+        base = curves.get((task, prior, method, reference))
+        if init == reference or base is None:
+            continue
+        for k in sorted(curve.keys() & base.keys()):
+            rows.append({"task": task, "prior": prior, "method": method, "init": init, "K": k,
+                         "init_mean": round(curve[k].mean, 4), "reference_mean": round(base[k].mean, 4),
+                         "difference": round(curve[k].mean - base[k].mean, 4),
+                         "p_welch": _rounded(welch_p(curve[k].values, base[k].values)),
+                         "seeds": min(curve[k].seeds, base[k].seeds)})
     return rows
 
 
@@ -279,8 +304,8 @@ def _figure(points: Sequence[AdaptPoint], metric: str, title: str) -> Figure:
 
 def report_adaptation(results: Sequence[dict], out: str | Path, metric: str = "post_adaptation/accuracy",
                       reference: str = "scratch") -> tuple[list[Path], list[dict], list[dict], list[dict]]:
-    """Figures per (task, prior, method), ``table.csv``, ``queries_saved.csv``, ``targets.csv`` and ``table.md`` in ``out``; returns
-    the files, the table, the queries saved and the target rows."""
+    """Figures per (task, prior, method), ``table.csv``, ``queries_saved.csv``, ``targets.csv``, ``differences.csv`` and
+    ``table.md`` in ``out``; returns the files, the table, the queries saved and the target rows."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     points = adapt_points(results, metric)
@@ -298,7 +323,8 @@ def report_adaptation(results: Sequence[dict], out: str | Path, metric: str = "p
               f"{metric}_mean": round(p.mean, 4), f"{metric}_std": round(p.std, 4), "seeds": p.seeds} for p in points]
     saved = queries_saved_rows(points, reference)
     targets = target_rows(points, reference)
-    tables = {"table.csv": table, "queries_saved.csv": saved, "targets.csv": targets}
+    tables = {"table.csv": table, "queries_saved.csv": saved, "targets.csv": targets,
+              "differences.csv": difference_rows(points, reference)}
     for name, rows in tables.items():
         write_csv_atomic(out / name, rows)
     write_bytes_atomic(out / "table.md", markdown_tables(points).encode())
