@@ -146,7 +146,8 @@ def test_meta_batches_are_distinct_tasks_with_disjoint_support_and_query(dataset
 
 
 @pytest.mark.parametrize("overrides", [{"learn_inner_lr": True},
-                                       {"algorithm": "reptile", "inner_optimizer": "adam", "inner_steps": 2, "outer_lr": 0.5}])
+                                       {"algorithm": "reptile", "inner_optimizer": "adam", "inner_steps": 2, "outer_lr": 0.5},
+                                       {"mirror_tasks": True, "tasks_per_step": 4}])
 def test_resume_after_a_kill_equals_an_uninterrupted_run(overrides, dataset_root, tmp_path, monkeypatch):
     reference = pretrain_reward_model(_config(dataset_root, tmp_path / "reference", **overrides))
     real_save = Trainer._save_trainer
