@@ -34,7 +34,7 @@ def recipe_rows(results: list[dict], metric: str) -> list[dict]:
     """One row per (init, recipe): mean and std over its cells, the mean per K, best first within each init."""
     runs = defaultdict(dict)  # (init, recipe) -> {cell: accuracy}
     for result in results:
-        init = init_label(result["init"])  # the recipe, optimiser included, is the row's other half
+        init = init_label(result["init"], archived_near=result["path"])  # the recipe, optimiser included, is the row's other half
         runs[init, (*adapt_recipe(result).values(), result["method"])][tuple(result[key] for key in CELL)] = result[metric]
     rows = []
     for init in sorted({init for init, _ in runs}):

@@ -21,6 +21,7 @@
 #       # Meta-SGD (MAML with learned per-parameter inner step sizes), adapted at its learned step sizes
 #   MIRROR=true ALGORITHMS=maml CELLS=selected bash scripts/meta_experiments.sh   # MAML on every training task and its mirror image
 #       # in y (mirror_tasks=true), its init in $OUT/pretrain/maml_mirrored, its cells maml_mirrored-*
+#   PRETRAIN_SEED=1 OUT=runs/meta-seed1 bash scripts/meta_experiments.sh   # another pre-training seed (its own OUT)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
@@ -56,7 +57,7 @@ done
 # iterated MAML (3 inner) 1.64, so each run below is about 7-8 min of one core (wall time grows with load).
 # Real scale: PAIRS=64 MAML_STEPS=1000 VALID_EVERY=100 (the report's pairs and epochs; maml ~1.5 s a step at 64).
 PAIRS=${PAIRS:-32}
-PRETRAIN="dataset_root=$SET support_pairs=$PAIRS query_pairs=$PAIRS tasks_per_step=${TASKS_PER_STEP:-5} valid_every=${VALID_EVERY:-25} checkpoint_every=${VALID_EVERY:-25} num_threads=1 progress=false"
+PRETRAIN="seed=${PRETRAIN_SEED:-0} dataset_root=$SET support_pairs=$PAIRS query_pairs=$PAIRS tasks_per_step=${TASKS_PER_STEP:-5} valid_every=${VALID_EVERY:-25} checkpoint_every=${VALID_EVERY:-25} num_threads=1 progress=false"
 declare -A ALGORITHM_ARGS=(
   [maml]="algorithm=maml inner_steps=1 outer_steps=${MAML_STEPS:-550}"
   [reptile]="algorithm=reptile inner_steps=5 outer_lr=0.5 outer_steps=${REPTILE_STEPS:-450}"
@@ -69,7 +70,7 @@ for algorithm in $ALGORITHMS; do
     exit 2; }
 done
 
-# 1. meta-inits (seed 0), each in $OUT/pretrain/<algorithm>
+# 1. meta-inits (seed PRETRAIN_SEED, 0 by default), each in $OUT/pretrain/<algorithm>
 for algorithm in $ALGORITHMS; do
   $RP pretrain $PRETRAIN ${ALGORITHM_ARGS[$algorithm]} ${MIRRORED:+mirror_tasks=true} out=$OUT/pretrain/$algorithm$MIRRORED
 done

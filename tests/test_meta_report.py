@@ -58,6 +58,23 @@ def test_init_labels_name_the_pretrain_algorithm_or_folder(adapt_runs):
     assert init_label(str(mirroring / "reward_ensemble.safetensors"), steps=10) == "maml-mirrored-10steps"
 
 
+def test_an_archived_result_keeps_its_init_label_once_runs_is_gone(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # results name their init by a path under runs/, which no longer exists
+    archive = tmp_path / "docs" / "results" / "meta-full"
+    (archive / "pretrain" / "maml_mirrored").mkdir(parents=True)
+    (archive / "pretrain" / "maml_mirrored" / "config.yaml").write_text("algorithm: maml\nmirror_tasks: true\n")
+    cell = archive / "adapt" / "drawer-open-v3" / "maml_mirrored-selected" / "uniform-K10-none-seed0"
+    cell.mkdir(parents=True)
+    (cell / "result.json").write_text(json.dumps({
+        "task": "drawer-open-v3", "init": "runs/meta-full/pretrain/maml_mirrored/reward_ensemble.safetensors",
+        "method": "uniform", "num_queries": 10, "prior": "none", "seed": 0, "steps": 10, METRIC: 0.7}))
+    [result] = load_adapt_results("docs/results/meta-full/adapt/**", METRIC)
+    assert result["init_label"] == "maml-mirrored-10steps"
+    # an init that was never archived keeps its folder's name; one outside runs/ is only looked for where it is
+    assert init_label("runs/meta-full/pretrain/reptile/reward_ensemble.safetensors", archived_near=cell) == "reptile"
+    assert init_label("elsewhere/maml_mirrored/reward_ensemble.safetensors", archived_near=cell) == "maml_mirrored"
+
+
 def test_points_are_means_and_stds_over_seeds(adapt_runs):
     points = adapt_points(load_adapt_results(str(adapt_runs / "runs" / "adapt"), METRIC), METRIC)
     assert [(p.init, p.num_queries, p.seeds) for p in points] == [

@@ -3,7 +3,7 @@
 A run is a folder written by ``rewardpipe adapt``, read through its ``result.json`` (task,
 init, method, K, prior, seed, held-out metrics). Its *init* is named by what it adapted:
 ``scratch``, or the ``algorithm`` of the ``rewardpipe pretrain`` run whose
-``reward_ensemble.safetensors`` it started from (that run's ``config.yaml``), or else the
+``reward_ensemble.safetensors`` it started from (that run's ``config.yaml``, or its copy in the archive of runs/), or else the
 checkpoint's folder name. Runs of one (task, prior, method, init, K) differ by seed: a
 point is their mean ± std (numpy's, ``ddof=0``).
 
@@ -39,7 +39,7 @@ from pipeline.io import read_config_yaml, write_bytes_atomic, write_csv_atomic
 from pipeline.plot import welch_p
 from pipeline.runs import RUN_CONFIG
 
-__all__ = ["AdaptPoint", "QueryTarget", "QUERY_TARGETS", "RECIPE_KEYS", "adapt_recipe", "init_label", "load_adapt_results", "adapt_points", "queries_needed",
+__all__ = ["AdaptPoint", "QueryTarget", "QUERY_TARGETS", "RECIPE_KEYS", "adapt_recipe", "init_config", "init_label", "load_adapt_results", "adapt_points", "queries_needed",
            "queries_saved_rows", "target_rows", "difference_rows", "targets_met", "markdown_tables", "report_adaptation", "preflight"]
 
 RESULT = "result.json"
@@ -91,9 +91,22 @@ def adapt_recipe(result: dict) -> dict:
     return {key: result.get(key, default) for key, default in RECIPE_KEYS.items()}
 
 
+def init_config(init: str, archived_near: str | Path | None = None) -> Path | None:
+    """The ``config.yaml`` of the pretrain run a meta-init came from: beside ``init``, or, once ``runs/`` is gone, where
+    ``scripts/archive_runs.sh`` copied it (``runs/<x>`` to ``<archive>/<x>``, the archive a folder above the result
+    ``archived_near``, so that the same results keep the same labels after runs/ is lost); None where neither has one."""
+    beside = Path(init).parent / RUN_CONFIG
+    if beside.exists() or archived_near is None or Path(init).parts[:1] != ("runs",):
+        return beside if beside.exists() else None
+    under_runs = beside.relative_to("runs")
+    return next((folder / under_runs for folder in Path(archived_near).resolve().parents
+                 if (folder / under_runs).exists()), None)
+
+
 def init_label(init: str, optimizer: str = "sgd", adapt_layers: str = "all", lr: float = REPORT_LR,
-               steps: int = REPORT_STEPS, learned_lr: bool = False, weight_decay: float = 0.0) -> str:
-    """``scratch``, the pretrain run's ``algorithm`` (its ``config.yaml`` beside the checkpoint) with the training
+               steps: int = REPORT_STEPS, learned_lr: bool = False, weight_decay: float = 0.0,
+               archived_near: str | Path | None = None) -> str:
+    """``scratch``, the pretrain run's ``algorithm`` (its ``config.yaml``, :func:`init_config`) with the training
     tasks it left out (``maml-without-drawer-close-door-open``), or the checkpoint's folder; then the recipe where it
     is not the report's 75 SGD steps at 0.01: ``-adam`` (Adam's own lr and steps: ``scratch-adam``, the strong
     from-scratch baseline), for SGD ``-lr<lr>``, ``-<steps>steps`` (``maml-10steps``) or ``-learned-lr`` (a Meta-SGD
@@ -107,8 +120,8 @@ def init_label(init: str, optimizer: str = "sgd", adapt_layers: str = "all", lr:
     suffix += ("" if weight_decay == 0 else f"-wd{weight_decay:g}") + ("" if adapt_layers == "all" else f"-{adapt_layers}")
     if init == "scratch":
         return init + suffix
-    config = Path(init).parent / RUN_CONFIG
-    if config.exists():
+    config = init_config(init, archived_near)
+    if config is not None:
         settings = read_config_yaml(config)
         algorithm, excluded = settings.get("algorithm"), settings.get("exclude_tasks")
         if algorithm:
@@ -137,7 +150,7 @@ def load_adapt_results(runs_glob: str, metric: str) -> list[dict]:
         if missing:
             raise ValueError(f"{path} has no {', '.join(missing)}; known metrics: "
                              f"{', '.join(key for key in result if key.startswith(('pre_', 'post_')))}")
-        results.append({**result, "init_label": init_label(result["init"], **adapt_recipe(result)),
+        results.append({**result, "init_label": init_label(result["init"], **adapt_recipe(result), archived_near=path),
                         "path": str(path.parent)})
     return results
 
