@@ -22,6 +22,8 @@
 #   MIRROR=true ALGORITHMS=maml CELLS=selected bash scripts/meta_experiments.sh   # MAML on every training task and its mirror image
 #       # in y (mirror_tasks=true), its init in $OUT/pretrain/maml_mirrored, its cells maml_mirrored-*
 #   PRETRAIN_SEED=1 OUT=runs/meta-seed1 bash scripts/meta_experiments.sh   # another pre-training seed (its own OUT)
+#   CELLS=selected INIT_RECIPE="optimizer=sgd lr=0.01 steps=10" REFERENCE=maml-10steps bash scripts/meta_experiments.sh
+#       # the meta-inits alone (no scratch cells), each measured against MAML's
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
@@ -48,6 +50,7 @@ REPORT="optimizer=sgd steps=75 lr=0.01 weight_decay=0"   # the report's adaptati
 STRONG=${STRONG:-"optimizer=adam steps=300 lr=0.001 weight_decay=0.0001"}   # replace with runs/select/recipes.csv's best for scratch
 INIT_RECIPE=${INIT_RECIPE:-$REPORT}   # replace with runs/select/recipes.csv's best for the meta-init
 CELLS=${CELLS:-scratch scratch-adam report selected}   # which of the adaptations below to run per (task, seed)
+REFERENCE=${REFERENCE:-scratch-adam}   # step 3 measures every init against this one (maml-10steps where CELLS=selected)
 for cell in $CELLS; do
   case $cell in scratch|scratch-adam|report|selected) ;;
     *) echo "CELLS has $cell: each must be one of scratch, scratch-adam, report, selected" >&2; exit 2;; esac
@@ -98,7 +101,7 @@ for task in ${TASKS//,/ }; do
   done
 done
 
-# 3. Figures 3-8: <task>_<prior>_<method>.png/.pdf, table.csv, queries_saved.csv (queries saved against the strong
-#    baseline), targets.csv (issue 15's targets, met or not, and by how much), and each init's accuracy before adaptation
-$RP plot-adapt "runs_glob=$OUT/adapt/**" reference=scratch-adam out=$OUT/figures
-$RP plot-adapt "runs_glob=$OUT/adapt/**" reference=scratch-adam metric=pre_adaptation/accuracy out=$OUT/figures-before
+# 3. Figures 3-8: <task>_<prior>_<method>.png/.pdf, table.csv, queries_saved.csv (queries saved against REFERENCE,
+#    the strong baseline by default), targets.csv (issue 15's targets, met or not, and by how much), and each init's accuracy before adaptation
+$RP plot-adapt "runs_glob=$OUT/adapt/**" reference=$REFERENCE out=$OUT/figures
+$RP plot-adapt "runs_glob=$OUT/adapt/**" reference=$REFERENCE metric=pre_adaptation/accuracy out=$OUT/figures-before

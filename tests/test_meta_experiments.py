@@ -21,7 +21,7 @@ def test_a_bad_setting_is_refused_in_one_line_before_any_work(tmp_path, setting,
     assert not (tmp_path / "meta").exists()
 
 
-def test_mirror_and_pretrain_seed_reach_pretraining_in_its_own_folder_and_cells(tmp_path):
+def test_mirror_pretrain_seed_and_reference_reach_their_commands(tmp_path):
     calls, out = tmp_path / "calls", tmp_path / "meta"
     python = tmp_path / "python"  # stands in for the pipeline: records each command, does nothing
     python.write_text(f'#!/bin/sh\necho "$@" >> {calls}\n')
@@ -29,7 +29,7 @@ def test_mirror_and_pretrain_seed_reach_pretraining_in_its_own_folder_and_cells(
     run = subprocess.run(["bash", str(SCRIPT)], capture_output=True, text=True, timeout=60,
                          env={"PATH": "/usr/bin:/bin", "PYTHON": str(python), "OUT": str(out), "MIRROR": "true",
                               "ALGORITHMS": "maml", "CELLS": "selected", "TASKS": "door-close-v3", "SEEDS": "0",
-                              "PRETRAIN_SEED": "2",
+                              "PRETRAIN_SEED": "2", "REFERENCE": "maml-10steps",
                               "INIT_RECIPE": "optimizer=sgd lr=0.01 steps=10"})
     assert run.returncode == 0, run.stderr
     pretrain, adapt = [[line for line in calls.read_text().splitlines() if f"pipeline.cli {job}" in line]
@@ -38,6 +38,8 @@ def test_mirror_and_pretrain_seed_reach_pretraining_in_its_own_folder_and_cells(
     assert " seed=2 " in pretrain[0] and " seed=0 " in adapt[0]  # the pre-training seed apart from adaptation's
     assert len(adapt) == 1 and f"init={out}/pretrain/maml_mirrored/reward_ensemble.safetensors" in adapt[0]
     assert f"out={out}/adapt/${{task}}/maml_mirrored-selected/" in adapt[0]
+    plots = [line for line in calls.read_text().splitlines() if "pipeline.cli plot-adapt" in line]
+    assert len(plots) == 2 and all(" reference=maml-10steps " in line for line in plots)
     bad = subprocess.run(["bash", str(SCRIPT)], capture_output=True, text=True, timeout=60,
                          env={"PATH": "/usr/bin:/bin", "PYTHON": str(python), "OUT": str(out), "MIRROR": "yes"})
     assert bad.returncode == 2 and bad.stderr.strip() == "MIRROR=yes: must be true or false"
