@@ -31,7 +31,8 @@ CELL = ("task", "num_queries", "seed")
 
 
 def recipe_rows(results: list[dict], metric: str) -> list[dict]:
-    """One row per (init, recipe): mean and std over its cells, the mean per K, best first within each init."""
+    """One row per (init, recipe) of ``load_adapt_results``'s results: mean and std over its cells, the mean per K,
+    best first within each init."""
     runs = defaultdict(dict)  # (init, recipe) -> {cell: accuracy}
     for result in results:
         init = init_label(result["init"], archived_near=result["path"])  # the recipe, optimiser included, is the row's other half

@@ -13,7 +13,8 @@ def script():
 
 def _result(init, optimizer, lr, steps, task, k, seed, accuracy):
     return {"init": init, "optimizer": optimizer, "lr": lr, "steps": steps, "weight_decay": 0.0, "task": task,
-            "num_queries": k, "seed": seed, "method": "disagreement", "prior": "none", "post_adaptation/accuracy": accuracy}
+            "num_queries": k, "seed": seed, "method": "disagreement", "prior": "none", "post_adaptation/accuracy": accuracy,
+            "path": f"runs/adapt/{task}/{init}/K{k}-seed{seed}"}  # load_adapt_results adds each result's folder
 
 
 def _grid(init, recipes):
