@@ -96,8 +96,10 @@ def init_config(init: str, archived_near: str | Path | None = None) -> Path | No
     ``scripts/archive_runs.sh`` copied it (``runs/<x>`` to ``<archive>/<x>``, the archive a folder above the result
     ``archived_near``, so that the same results keep the same labels after runs/ is lost); None where neither has one."""
     beside = Path(init).parent / RUN_CONFIG
-    if beside.exists() or archived_near is None or Path(init).parts[:1] != ("runs",):
-        return beside if beside.exists() else None
+    if beside.exists():
+        return beside
+    if archived_near is None or Path(init).parts[:1] != ("runs",):
+        return None
     under_runs = beside.relative_to("runs")
     return next((folder / under_runs for folder in Path(archived_near).resolve().parents
                  if (folder / under_runs).exists()), None)
