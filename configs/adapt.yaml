@@ -10,7 +10,7 @@ ensemble_size: 3          # members; must match init's checkpoint (PEBBLE: 3)
 hidden_dim: 256           # width of both hidden layers; must match init's checkpoint (the report: 256)
 
 # --- data: one valid task of a set built by `rewardpipe dataset` ---
-dataset_root: data/preference_sets/seed0
+dataset_root: data/preference_sets/seed0   # a set built by `rewardpipe dataset`; task is one of its valid tasks
 task: drawer-open-v3      # a valid task of the set (the report: drawer-open, lever-pull, shelf-place, sweep-into)
 segment_length: 25        # k, steps per segment (the report: 25)
 discounted_labels: false  # false: the report's summed returns; true: HS22's returns discounted by 0.99

@@ -1,5 +1,6 @@
-# rewardpipe plot-adapt: held-out accuracy against the number of queries K, per init (maml, reptile, iterated_maml, scratch)
-# and prior setting, mean ± std over seeds (the report's Figures 3-8), and the queries a meta-init saves against scratch.
+# rewardpipe plot-adapt: held-out accuracy against the number of queries K per init, and the queries a meta-init saves.
+# One figure per task and prior setting, mean ± std over seeds (the report's Figures 3-8); inits by their run folders
+# (maml, reptile, iterated_maml, scratch, ...), each measured against the reference's accuracy at every K.
 # rewardpipe plot-adapt runs_glob='runs/adapt/**' out=figures/adapt
 defaults:
   - plot_adapt_schema   # types and ranges (pipeline/config/)

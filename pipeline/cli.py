@@ -27,6 +27,8 @@ import functools
 import itertools
 import sys
 from collections.abc import Callable, Sequence
+from importlib.resources import files
+from pathlib import Path
 
 from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
@@ -34,12 +36,14 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import DictConfig
 
 from pipeline.config import register_schemas, to_config
+from pipeline.config.help import command_summary, config_files, documented_yaml, key_comments
 from pipeline.launchers import mark_launching_process, prepare_job_process, signals_to_workers
 
 __all__ = ["main", "COMMANDS"]
 
 CONFIG_MODULE = "configs"
 HYDRA_FLAGS = {"-m", "--multirun"}
+HELP_FLAGS = {"-h", "--help"}
 #: Exit code of a job stopped by SIGINT/SIGTERM before its end (sysexits' EX_TEMPFAIL, "try again"): it saved a
 #: checkpoint and the same command resumes it, but a script that goes on under ``set -e`` must not take it as done.
 STOPPED = 75
@@ -210,8 +214,6 @@ def _known_keys(cfg: DictConfig, prefix: str = "") -> list[str]:
 
 def _config_groups() -> set[str]:
     """The config groups (folders of ``configs/``), e.g. ``learner``, ``experiment``."""
-    from importlib.resources import files
-
     return {entry.name for entry in files(CONFIG_MODULE).iterdir() if entry.is_dir() and not entry.name.startswith("_")}
 
 
@@ -319,12 +321,41 @@ def _run_with_hydra(command: str, overrides: Sequence[str]) -> None:
 
 
 def _usage() -> str:
-    return f"usage: rewardpipe {{{','.join(COMMANDS)}}} [key=value ...] [-m]   (configs: configs/<command>.yaml)"
+    width = max(map(len, COMMANDS))
+    lines = [f"usage: rewardpipe {{{','.join(COMMANDS)}}} [key=value ...] [-m] [--help]", "", "commands:"]
+    lines += [f"  {command:<{width}}  {command_summary(CONFIG_MODULE, config_name(command))}" for command in COMMANDS]
+    lines += ["", "rewardpipe <command> [key=value ...] --help: every key of the command, with the values those overrides give"]
+    return "\n".join(lines)
+
+
+def command_help(command: str, overrides: Sequence[str]) -> str:
+    """The command's summary, then its composed config with each key's comment; :class:`ConfigError` for a bad override.
+
+    Only the overrides that set one value are applied (a sweep's keys show their defaults); nothing reads disk.
+    """
+    register_schemas()
+    parsed = OverridesParser.create().parse_overrides([o for o in overrides if o not in HYDRA_FLAGS])
+    chosen = [o.input_line for o in parsed if not o.is_hydra_override() and not o.is_sweep_override()]
+    with initialize_config_module(config_module=CONFIG_MODULE, version_base="1.3"):
+        try:
+            _check_keys_exist(command, chosen, compose(config_name=config_name(command), overrides=_group_overrides(chosen)))
+            cfg = compose(config_name=config_name(command), overrides=chosen)
+            paths = config_files(CONFIG_MODULE, config_name(command), chosen)
+        except ConfigError:
+            raise
+        except Exception as error:
+            raise ConfigError(f"bad override: {_first_line(error)}") from None
+    root = Path(str(files(CONFIG_MODULE)))
+    sources = ", ".join(f"{CONFIG_MODULE}/{path.relative_to(root)}" for path in paths)
+    return (f"rewardpipe {command}: {command_summary(CONFIG_MODULE, config_name(command))}\n"
+            f"usage: rewardpipe {command} [key=value ...] [-m]\n\n"
+            f"keys and values{' with ' + ' '.join(chosen) if chosen else ''} (comments from {sources}):\n\n"
+            f"{documented_yaml(cfg, key_comments(paths))}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] in ("-h", "--help"):
+    if not argv or argv[0] in HELP_FLAGS:
         print(_usage())
         return 0
     command, overrides = argv[0], argv[1:]
@@ -333,6 +364,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         hint = f"did you mean {close[0]!r}? " if close else ""
         print(f"rewardpipe: error: unknown command {command!r}; {hint}commands: {', '.join(COMMANDS)}", file=sys.stderr)
         return 2
+    if HELP_FLAGS & set(overrides):
+        try:
+            print(command_help(command, [o for o in overrides if o not in HELP_FLAGS]))
+        except ConfigError as error:
+            print(f"rewardpipe {command}: error: {error}", file=sys.stderr)
+            return 2
+        return 0
     try:
         check_command_line(command, overrides)
         launcher = launcher_of(command, overrides)
