@@ -18,6 +18,9 @@ env:
   num_envs: 4             # envs stepped as one batch (PEBBLE: 1)
   num_workers: 1          # processes the envs are spread over (must divide num_envs and eval.num_episodes)
   max_episode_steps: 500  # Meta-World truncates at 500; episodes never terminate (the TD target always bootstraps)
+  gripper_effort: null    # null: the policy sets the gripper (4 actions) | a constant effort for it (-1 open, as the
+                          # scripted experts hold it; +1 shut), the policy moves the hand alone (transforms/PinnedAction);
+                          # the drawer-open-v3 diagnosis of README "The fingers"; needs reward.kind=env, no expert episodes
 
 collector:
   frames_per_batch: 200   # frames per batch, all envs together (50 steps of each of 4 envs); updates follow each batch

@@ -10,8 +10,9 @@ It also reads ``Q`` on the stored success steps, and its largest value over the 
 return, ``success_reward / (1 - gamma)`` (the env's largest reward forever, less the entropy term): a critic above it
 has diverged upwards, and an actor that follows it chases the error.
 One CSV row per run and step; the last line of stdout is one JSON object per run. ``--episodes CSV`` also writes where
-each stored episode left the hand and the first object (Meta-World v3's observation: hand x, y, z at 0-2, the object at
-4-6), at its 100th and last stored step, with its return: a run that stopped succeeding shows where its policy went.
+each stored episode left the hand, the gripper's opening and the first object (Meta-World v3's observation: hand x, y, z
+at 0-2, the fingers' distance apart at 3, 0 shut to 1 open, the object at 4-6), at its 100th and last stored step, with
+its return: a run that stopped succeeding shows where its policy went.
 
     python scripts/sac_value_check.py 'runs/sac-gt/door-close-v3/*' --out runs/sac-gt/door-close-v3-values.csv
 """
@@ -73,6 +74,7 @@ def episode_ends(stored, oldest: int, at_step: int = 100) -> list[dict]:
         for name, where in (("mid", middle), ("end", last)):
             for axis, value in zip("xyz", observation[where, 0:3].tolist()):
                 row[f"hand_{axis}_{name}"] = round(value, 3)
+            row[f"gripper_{name}"] = round(float(observation[where, 3]), 3)
             for axis, value in zip("xyz", observation[where, 4:7].tolist()):
                 row[f"object_{axis}_{name}"] = round(value, 3)
         rows.append(row)

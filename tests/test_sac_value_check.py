@@ -26,6 +26,7 @@ def test_episode_ends_read_each_episodes_middle_and_last_step_and_return():
     episode_ends = load_script("sac_value_check").episode_ends
     observation = torch.zeros(5, 39)
     observation[:, 0] = torch.arange(5.0)  # hand x = row
+    observation[:, 3] = torch.arange(5.0) / 4  # the gripper's opening = row / 4
     observation[:, 4] = 10 + torch.arange(5.0)  # object x = 10 + row
     stored = TensorDict(
         episode=torch.tensor([7, 8, 7, 8, 7]), step_count=torch.tensor([0, 0, 1, 1, 2]), observation=observation,
@@ -33,4 +34,5 @@ def test_episode_ends_read_each_episodes_middle_and_last_step_and_return():
     first, second = episode_ends(stored, oldest=100, at_step=1)
     assert (first["episode"], first["first_frame"], first["steps"], first["return"]) == (7, 100, 3, 9.0)
     assert (first["hand_x_mid"], first["hand_x_end"], first["object_x_end"]) == (2.0, 4.0, 14.0)
+    assert (first["gripper_mid"], first["gripper_end"], second["gripper_end"]) == (0.5, 1.0, 0.75)
     assert (second["episode"], second["first_frame"], second["return"], second["hand_x_mid"]) == (8, 101, 6.0, 3.0)

@@ -247,6 +247,11 @@ class TrainPPOConfig(TrainingConfig):
 
 # ---------------------------------------------------------------- SAC
 @dataclass
+class SACEnvConfig(EnvConfig):
+    gripper_effort: Optional[float] = None  # a default: run dirs written before the key read back as what they ran (free)
+
+
+@dataclass
 class SACCollectorConfig(CollectorConfig):
     init_random_frames: int = MISSING
     noise_beta: float = 0.0  # a default: run dirs written before the key read back as what they ran (white noise)
@@ -348,7 +353,7 @@ class TrainSACConfig(TrainingConfig):
     job: ClassVar[str] = "pipeline.rl.sac"
 
     algorithm: str = MISSING
-    env: EnvConfig = field(default_factory=EnvConfig)
+    env: SACEnvConfig = field(default_factory=SACEnvConfig)
     collector: SACCollectorConfig = field(default_factory=SACCollectorConfig)
     buffer: SACBufferConfig = field(default_factory=SACBufferConfig)
     model: SACModelConfig = field(default_factory=SACModelConfig)
@@ -398,6 +403,13 @@ class TrainSACConfig(TrainingConfig):
             raise ValueError(f"buffer.priority_alpha={alpha} samples the ring alone: it needs buffer.expert_fraction=null, "
                              f"got {fraction}")
         check_reward_config(self.reward, learner="sac", feedback_budget=self.feedback.budget)
+        effort = self.env.gripper_effort
+        if effort is not None and not -1.0 <= effort <= 1.0:
+            raise ValueError(f"env.gripper_effort must be null or in [-1, 1] (-1 open, +1 shut), got {effort}")
+        if effort is not None and (self.reward.kind != "env" or self.buffer.expert_episodes):
+            raise ValueError(f"env.gripper_effort={effort} leaves the policy 3 action entries: it needs reward.kind=env and "
+                             f"buffer.expert_episodes=0 (a reward model and the expert's episodes take all 4), got "
+                             f"{self.reward.kind} and {self.buffer.expert_episodes}")
         in_unit_interval("loss.gamma", self.loss.gamma)
         if not 0.0 < self.optim.tau <= 1.0:
             raise ValueError(f"optim.tau must be in (0, 1], got {self.optim.tau}")

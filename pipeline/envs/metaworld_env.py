@@ -42,6 +42,7 @@ __all__ = [
     "check_episode_steps",
     "OBS_DIM",
     "ACTION_DIM",
+    "GRIPPER_ACTION",
     "GOAL_SLICE",
     "MIRROR_PLANE_Y",
     "mirror_y",
@@ -63,6 +64,7 @@ TASKS: tuple[str, ...] = tuple(sorted(metaworld.ALL_V3_ENVIRONMENTS))
 NUM_GOALS = 50  # goal variations per task in MT1
 MAX_EPISODE_STEPS = 500
 OBS_DIM, ACTION_DIM = 39, 4
+GRIPPER_ACTION = 3  # the action entry of the gripper's effort: -1 opens the fingers, +1 shuts them
 GOAL_SLICE = slice(36, 39)
 #: the observation's y coordinates (forward, away from the robot's base): the hand, both objects, their copies from
 #: the previous frame, the goal

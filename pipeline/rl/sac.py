@@ -52,7 +52,7 @@ from torchrl.trainers import DefaultOptimizationStepper, Trainer
 
 from pipeline.data.preference_sets import check_preference_data
 from pipeline.devices import resolve_device
-from pipeline.envs import ACTION_DIM, MUJOCO_STATE_KEY, OBS_DIM, make_batched_env
+from pipeline.envs import ACTION_DIM, GRIPPER_ACTION, MUJOCO_STATE_KEY, OBS_DIM, make_batched_env
 from pipeline.experts import ScriptedExpert
 from pipeline.rl.collection import learner_envs, make_collector, register_weight_pushes
 from pipeline.rl.colored_noise import ColoredNoisePolicy
@@ -67,6 +67,7 @@ from pipeline.rl.rewards import make_reward_postproc
 from pipeline.rl.sac_loss import LeanSACLoss
 from pipeline.rewards.model import RewardEnsemble
 from pipeline.runs import check_training_run, resume, seed_process, seeded_generator, train_in_run_dir
+from transforms import PinnedAction
 
 __all__ = ["records_state", "make_sac_env", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "preflight", "BUFFER_KEYS", "TRANSITION_BYTES", "memory_bytes", "SafeReplayBuffer", "expert_episodes"]
 
@@ -119,12 +120,16 @@ def records_state(cfg) -> bool:
 def make_sac_env(cfg, num_envs: int, seed: int, *, evaluation: bool = False) -> TransformedEnv:
     """The batched task with the env's reward; actions are in ``[-1, 1]`` already.
 
-    Training envs record MuJoCo states when a person labels (:func:`records_state`).
+    Training envs record MuJoCo states when a person labels (:func:`records_state`); ``env.gripper_effort``
+    pins the gripper's action (:class:`~transforms.PinnedAction`), so the policy acts on the hand's motion alone.
     """
-    return make_batched_env(
+    env = make_batched_env(
         cfg.env.task, num_envs, seed, num_workers=cfg.env.num_workers, max_episode_steps=cfg.env.max_episode_steps,
         record_state=records_state(cfg) and not evaluation,
     )
+    if cfg.env.gripper_effort is not None:
+        env.append_transform(PinnedAction(GRIPPER_ACTION, cfg.env.gripper_effort))
+    return env
 
 
 @torch.no_grad()
