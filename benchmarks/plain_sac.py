@@ -26,12 +26,13 @@ import json
 import time
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 import yaml
 from torch import nn
 
-from pipeline.envs import MAX_EPISODE_STEPS, make_gym_env
+from pipeline.envs import GRIPPER_ACTION, MAX_EPISODE_STEPS, make_gym_env
 from pipeline.experts import expert_policy_class
 from pipeline.io import write_bytes_atomic
 from pipeline.rl.colored_noise import powerlaw_noise
@@ -200,6 +201,25 @@ class StateEntropyBonus:
         return bonus / (self.var + 1e-8) ** 0.5
 
 
+class PinnedGripper(gym.ActionWrapper):
+    """The gripper's effort held at ``effort`` (rewardpipe's ``env.gripper_effort``): the policy moves the hand alone."""
+
+    def __init__(self, env: gym.Env, effort: float):
+        super().__init__(env)
+        self.effort = effort
+        free = [entry for entry in range(env.action_space.shape[0]) if entry != GRIPPER_ACTION]
+        self.action_space = gym.spaces.Box(env.action_space.low[free], env.action_space.high[free], dtype=env.action_space.dtype)
+
+    def action(self, action: np.ndarray) -> np.ndarray:
+        return np.insert(action, GRIPPER_ACTION, self.effort).astype(self.env.action_space.dtype)
+
+
+def make_env(task: str, seed: int, gripper_effort: float | None) -> gym.Env:
+    """The task's gymnasium env, as rewardpipe's, with the gripper pinned when ``gripper_effort`` is set."""
+    env = make_gym_env(task, seed)
+    return env if gripper_effort is None else PinnedGripper(env, gripper_effort)
+
+
 def expert_episode(task: str, seed: int, rng: np.random.Generator) -> list[tuple]:
     """One episode of the task's scripted expert with Gaussian action noise: ``(obs, action, reward, next_obs)`` steps."""
     env, expert = make_gym_env(task, seed), expert_policy_class(task)()
@@ -257,6 +277,7 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--task", default="door-close-v3")                            # env.task
     parser.add_argument("--seed", type=int, default=1)                                # seed
     parser.add_argument("--num-envs", type=int, default=4)                            # env.num_envs
+    parser.add_argument("--gripper-effort", type=float)                               # env.gripper_effort (default: free)
     parser.add_argument("--frames-per-batch", type=int, default=200)                  # collector.frames_per_batch
     parser.add_argument("--total-frames", type=int, default=30_000)                   # collector.total_frames
     parser.add_argument("--init-random-frames", type=int, default=2000)               # collector.init_random_frames
@@ -298,7 +319,8 @@ def run_config(args: argparse.Namespace) -> dict:
         + (f"-expert{args.expert_episodes}" if args.expert_episodes else "") \
         + (f"-frac{args.expert_fraction}" if args.expert_fraction else "") \
         + (f"-beta{args.noise_beta}" if args.noise_beta else "") \
-        + (f"-per{args.priority_alpha}" if args.priority_alpha else "")
+        + (f"-per{args.priority_alpha}" if args.priority_alpha else "") \
+        + ("" if args.gripper_effort is None else f"-grip{args.gripper_effort:g}")
     options = {key: (str(value) if isinstance(value, Path) else value) for key, value in vars(args).items()}
     return options | {"name": name, "env": {"task": args.task}}
 
@@ -322,6 +344,9 @@ def train(args: argparse.Namespace) -> dict:
                                                  and args.expert_fraction is None):
         raise ValueError(f"--priority-alpha must be in (0, 1], --priority-beta in [0, 1], without --expert-fraction, got "
                          f"{args.priority_alpha}, {args.priority_beta} and {args.expert_fraction}")
+    if args.gripper_effort is not None and not (-1.0 <= args.gripper_effort <= 1.0 and not args.expert_episodes):
+        raise ValueError(f"--gripper-effort must be in [-1, 1] (-1 open, +1 shut) and without --expert-episodes (their "
+                         f"actions hold all 4 entries), got {args.gripper_effort} and {args.expert_episodes}")
     if not 0.0 <= args.noise_beta <= 2.0:
         raise ValueError(f"--noise-beta must be in [0, 2] (0 white, 1 pink, 2 red), got {args.noise_beta}")
     if args.n_steps < 1 or (args.n_steps > 1 and args.unsupervised_frames):
@@ -346,8 +371,8 @@ def train(args: argparse.Namespace) -> dict:
     write_bytes_atomic(args.run_dir / "config.yaml", yaml.safe_dump(config).encode())
     log = ScalarLog(args.run_dir)
 
-    envs = [make_gym_env(args.task, args.seed) for _ in range(args.num_envs)]
-    eval_envs = [make_gym_env(args.task, args.seed + EVAL_SEED_OFFSET) for _ in range(args.eval_episodes)]
+    envs = [make_env(args.task, args.seed, args.gripper_effort) for _ in range(args.num_envs)]
+    eval_envs = [make_env(args.task, args.seed + EVAL_SEED_OFFSET, args.gripper_effort) for _ in range(args.eval_episodes)]
     for i, env in enumerate(eval_envs):  # row i draws its goals from seed + i, as rewardpipe's batched envs
         env.reset(seed=args.seed + EVAL_SEED_OFFSET + i)
     obs_dim, act_dim = envs[0].observation_space.shape[0], envs[0].action_space.shape[0]

@@ -1,4 +1,5 @@
 """PinnedAction against pytorch/rl's transform checklist (STYLE.md), and SAC's env.gripper_effort."""
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -9,6 +10,7 @@ from torchrl.envs.utils import check_env_specs
 from pipeline.cli import ConfigError
 from pipeline.envs import ACTION_DIM, GRIPPER_ACTION, OBS_DIM, make_batched_env, make_env
 from pipeline.rl.sac import make_sac_env, train_sac
+from tests.scripts import BENCHMARKS, load_script
 from tests.test_sac import small_config
 from transforms import PinnedAction
 
@@ -90,3 +92,21 @@ def test_sac_trains_with_the_gripper_pinned_on_three_action_entries(tmp_path):
 def test_sac_config_refuses_a_pin_it_cannot_run(overrides, message, tmp_path):
     with pytest.raises(ConfigError, match=message):
         small_config(tmp_path, *overrides)
+
+
+def test_the_plain_sac_pins_the_gripper_as_rewardpipe_does(tmp_path):
+    """benchmarks/plain_sac.py --gripper-effort: three action entries in its ring, the fingers open in every step."""
+    plain = load_script("plain_sac", BENCHMARKS)
+    env = plain.make_env("drawer-open-v3", 0, -1.0)
+    env.reset(seed=0)
+    assert env.action_space.shape == (ACTION_DIM - 1,) and env.action(np.zeros(3, np.float32)).tolist() == [0, 0, 0, -1]
+    run_dir = tmp_path / "plain"
+    plain.train(plain.make_parser().parse_args([
+        "--task", "reach-v3", "--num-envs", "2", "--frames-per-batch", "200", "--total-frames", "400",
+        "--init-random-frames", "200", "--hidden", "16", "16", "--batch-size", "32", "--eval-every", "400",
+        "--eval-episodes", "1", "--checkpoint-every", "400", "--gripper-effort", "-1", "--run-dir", str(run_dir)]))
+    buffer = torch.load(run_dir / "checkpoint.pt", weights_only=True)["buffer"]
+    assert buffer["action"].shape[-1] == ACTION_DIM - 1 and (buffer["next_obs"][:400, 3] > 0.95).all()
+    with pytest.raises(ValueError, match="--gripper-effort must be in"):
+        plain.train(plain.make_parser().parse_args(["--gripper-effort", "-1", "--expert-episodes", "1",
+                                                    "--run-dir", str(tmp_path / "bad")]))
