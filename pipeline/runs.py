@@ -142,10 +142,15 @@ def finished_run(run_dir: Path) -> bool:
 
 def load_run_config(run_dir: Path, command: str = "train"):
     """The checked config of the run in ``run_dir``, a run older than some keys included: each key of
-    :data:`ADDED_KEYS` that its schema has and its config.yaml lacks reads as what its runs had."""
+    :data:`ADDED_KEYS` that its schema has and its config.yaml lacks reads as what its runs had.
+
+    ``run_dir`` is the folder given, not the one the config.yaml names: a copied or moved run rebuilt by a script
+    resumes (and rewrites logs) where it is, never in the folder it was trained in, which may be running still.
+    """
     from pipeline.config import schema_of, to_config
 
     saved = read_config_yaml(run_dir / RUN_CONFIG)
+    saved.run_dir = str(run_dir)
     schema = OmegaConf.structured(schema_of(command, saved))
     for key, value in ADDED_KEYS.items():
         section, name = key.rsplit(".", 1)

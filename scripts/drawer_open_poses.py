@@ -33,7 +33,7 @@ from pipeline.io import write_json_atomic  # noqa: E402
 from pipeline.plot import save_figure  # noqa: E402
 from pipeline.rl.ppo import EVAL_SEED_OFFSET  # noqa: E402
 from pipeline.rl.sac import make_sac_trainer  # noqa: E402
-from pipeline.runs import load_run_config  # noqa: E402
+from pipeline.runs import finished_run, load_run_config  # noqa: E402
 
 TASK = "drawer-open-v3"
 VIEWS = {"side": 0.0, "front": 90.0}  # camera azimuths around the handle: along x (y-z plane), along y (x-z plane)
@@ -105,12 +105,13 @@ def main() -> None:
     parser.add_argument("--expert-seed", type=int, default=1)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
-    run_dirs = sorted({Path(path) for pattern in args.runs for path in glob.glob(pattern) if (Path(path) / "config.yaml").exists()})
+    # a rebuilt Trainer resumes, which drops the log rows after its checkpoint: finished runs only (pipeline.runs)
+    run_dirs = sorted({Path(path) for pattern in args.runs for path in glob.glob(pattern) if finished_run(Path(path))})
     for run_dir in run_dirs:
-        if load_run_config(run_dir).env.task != TASK:
-            parser.error(f"{run_dir} is a run of {load_run_config(run_dir).env.task}, not {TASK}")
+        if (task := load_run_config(run_dir).env.task) != TASK:
+            parser.error(f"{run_dir} is a run of {task}, not {TASK}")
     if not run_dirs:
-        parser.error(f"no run dir (a folder with config.yaml) matches {' '.join(args.runs)}")
+        parser.error(f"no finished run dir (a config.yaml and a checkpoint at collector.total_frames) matches {' '.join(args.runs)}")
     expert_row, expert_images = expert_pull(args.expert_seed)
     rows, pictures = [dict(name="scripted expert, first 1 cm of pull", seed=args.expert_seed) | expert_row], [expert_images]
     for run_dir in run_dirs:

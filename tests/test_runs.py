@@ -42,3 +42,12 @@ def test_keys_another_schema_lacks_are_not_added(tmp_path):
     run = older_run(tmp_path / "ppo", ["collector.total_frames=4096"], [])
     cfg = load_run_config(run)  # PPO's model section has no critic_layer_norm, and stays without it
     assert not hasattr(cfg.model, "critic_layer_norm") and cfg.collector.total_frames == 4096
+
+
+def test_a_copied_run_reads_back_in_the_folder_it_is_in_not_the_one_it_was_trained_in(tmp_path):
+    """A script that rebuilds a copy's Trainer must resume (and rewrite logs) there: the original may be running."""
+    run = older_run(tmp_path / "trained", ["learner=sac", f"run_dir={tmp_path / 'trained'}"], [])
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    (copy / RUN_CONFIG).write_bytes((run / RUN_CONFIG).read_bytes())
+    assert load_run_config(copy).run_dir == str(copy) and load_run_config(run).run_dir == str(run)
