@@ -20,7 +20,8 @@ env:
   max_episode_steps: 500  # Meta-World truncates at 500; episodes never terminate (the TD target always bootstraps)
   gripper_effort: null    # null: the policy sets the gripper (4 actions) | a constant effort for it (-1 open, as the
                           # scripted experts hold it; +1 shut), the policy moves the hand alone (transforms/PinnedAction);
-                          # the drawer-open-v3 diagnosis of README "The fingers"; needs reward.kind=env, no expert episodes
+                          # needs reward.kind=env, no expert episodes. Open on drawer-open-v3 (seed 1, 200k): the same
+                          # plateau, the hand pressed on the handle's front (README, "Where the hand parks")
 
 collector:
   frames_per_batch: 200   # frames per batch, all envs together (50 steps of each of 4 envs); updates follow each batch

@@ -1,10 +1,10 @@
 """PinnedAction: one action entry held at a constant, so the policy acts on the others.
 
-Meta-World's fourth action is the gripper's effort (-1 open, +1 shut). On drawer-open-v3 SAC's policies shut the
-fingers (the hand can then park closer to the handle's front, where the caging reward peaks) and never pull;
-the scripted expert holds them open all episode. Pinning the effort tells whether that is the whole obstacle
-(README, "The fingers"). The policy, the critics and the replay buffer see the free entries only; the base env
-gets the full action.
+Meta-World's fourth action is the gripper's effort (-1 open, +1 shut). On drawer-open-v3 SAC's policies park the
+hand on the handle's front, most with the fingers shut, and never pull; the scripted expert holds them open all
+episode. Pinning the effort tells whether that is the obstacle (README,
+"Where the hand parks": it is not). The policy, the critics and the replay buffer see the free entries only; the
+base env gets the full action.
 """
 from __future__ import annotations
 
