@@ -77,7 +77,7 @@ optim:
   utd_ratio: 0.5          # updates per collected frame (PEBBLE: 1); updates per batch = utd_ratio * frames_per_batch;
                           # 0.5: door-close-v3 closed by 30k frames in 3 of 6 seeds at ~100 frames/s on one CPU core;
                           # 1.0 was no better there (2 of 5, twice the CPU; README); on drawer-open-v3 (seed 1, 200k)
-                          # 1.0 pulled in 29 of 100 batches against 0.5's ~3, held none (0.11 over 180k-200k)
+                          # 1.0 pulled in 29 of 100 batches and held none (0.11 over 180k-200k; 0.5: 0.02 over seeds 1-3)
   max_grad_norm: null     # clip of the global gradient norm (null: none, as PEBBLE)
 
 reward:
