@@ -32,8 +32,9 @@ from pipeline.experts import expert_policy_class  # noqa: E402
 from pipeline.io import write_json_atomic  # noqa: E402
 from pipeline.plot import save_figure  # noqa: E402
 from pipeline.rl.ppo import EVAL_SEED_OFFSET  # noqa: E402
-from pipeline.rl.sac import make_sac_trainer  # noqa: E402
+from pipeline.rl.sac import rebuild_finished_run  # noqa: E402
 from pipeline.runs import finished_run, load_run_config  # noqa: E402
+from transforms import PinnedAction  # noqa: E402
 
 TASK = "drawer-open-v3"
 VIEWS = {"side": 0.0, "front": 90.0}  # camera azimuths around the handle: along x (y-z plane), along y (x-z plane)
@@ -80,21 +81,17 @@ def expert_pull(seed: int) -> tuple[dict, dict]:
 @torch.no_grad()
 def policy_pose(run_dir: Path, step: int) -> tuple[dict, dict]:
     """The run's deterministic policy after ``step`` steps of an evaluation-seed episode: its pose and pictures."""
-    cfg = load_run_config(run_dir)
-    cfg.progress = False
-    trainer = make_sac_trainer(cfg)
-    trainer.collector.shutdown()
-    actor, effort = trainer.loss_module.actor_network, cfg.env.gripper_effort
+    cfg, trainer = rebuild_finished_run(run_dir)
+    actor = trainer.loss_module.actor_network
+    pin = None if cfg.env.gripper_effort is None else PinnedAction(GRIPPER_ACTION, cfg.env.gripper_effort)  # as trained
     seed = cfg.seed + EVAL_SEED_OFFSET
     env = make_gym_env(TASK, seed)
     observation, _ = env.reset(seed=seed)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(step):
             data = TensorDict(observation=torch.as_tensor(observation, dtype=torch.float32)[None], batch_size=[1])
-            action = actor(data)["action"][0].numpy()
-            if effort is not None:
-                action = np.insert(action, GRIPPER_ACTION, effort)
-            observation, *_ = env.step(action.astype(np.float32))
+            data = actor(data) if pin is None else pin.inv(actor(data))
+            observation, *_ = env.step(data["action"][0].numpy())
     return {"run": str(run_dir), "name": cfg.name, "seed": cfg.seed, "frames": trainer.collected_frames} | pose(env), render(env)
 
 

@@ -30,8 +30,8 @@ from pipeline.data.preference_sets import load_task_episodes
 from pipeline.experts import POLICY_LABELS
 from pipeline.io import write_csv_atomic
 from pipeline.rl.feedback import true_return_accuracy
-from pipeline.rl.sac import make_sac_trainer
-from pipeline.runs import finished_run, load_run_config
+from pipeline.rl.sac import rebuild_finished_run
+from pipeline.runs import finished_run
 
 
 def agent_episodes(stored, episode_steps: int, count: int, end_steps: int = 50) -> dict[str, torch.Tensor]:
@@ -74,9 +74,7 @@ def expert_comparison(reward, stored, task: str, expert_set: Path, episode_steps
 
 def score_run(run_dir: Path, pairs: int, seed: int, expert_set: Path | None = None) -> dict:
     """The run's method, budget, seed, frames and its final reward model's accuracy on ``pairs`` random pairs."""
-    cfg = load_run_config(run_dir)
-    cfg.progress = False
-    trainer = make_sac_trainer(cfg)
+    cfg, trainer = rebuild_finished_run(run_dir)
     hook = trainer.checkpoint.components["trainer_module.feedback"]  # the FeedbackHook, as resumed
     hook.num_candidates, hook.generator = pairs, torch.Generator().manual_seed(seed)
     candidates = hook.candidates()
@@ -88,7 +86,6 @@ def score_run(run_dir: Path, pairs: int, seed: int, expert_set: Path | None = No
            "learned_reward_std": learned.std().item(), "env_reward_std": env.std().item()}
     if expert_set is not None:
         row |= expert_comparison(hook.reward, stored, cfg.env.task, expert_set, cfg.env.max_episode_steps)
-    trainer.collector.shutdown()
     return row
 
 

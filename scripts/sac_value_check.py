@@ -26,8 +26,8 @@ from pathlib import Path
 import torch
 
 from pipeline.io import write_csv_atomic
-from pipeline.rl.sac import make_sac_trainer
-from pipeline.runs import finished_run, load_run_config
+from pipeline.rl.sac import rebuild_finished_run
+from pipeline.runs import finished_run
 
 STEPS = (0, 10, 25, 50, 100, 200, 300, 400)  # steps of the episode where Q and the return are compared
 
@@ -84,11 +84,8 @@ def episode_ends(stored, oldest: int, at_step: int = 100) -> list[dict]:
 def check_run(run_dir: Path, success_reward: float, recent: int, chunk: int) -> tuple[list[dict], list[dict]]:
     """The run's success transitions per ``chunk`` frames of its buffer (from the oldest stored frame on), ``Q``
     against the collected return by episode step, and each stored episode's ends (:func:`episode_ends`)."""
-    cfg = load_run_config(run_dir)
-    cfg.progress = False
-    trainer = make_sac_trainer(cfg)
+    cfg, trainer = rebuild_finished_run(run_dir)
     loss, stored = trainer.loss_module, trainer.replay_buffer[:]
-    trainer.collector.shutdown()
     stored, oldest = time_order(stored, trainer.collected_frames)
     reward = env_reward(stored)
     solved = reward >= success_reward

@@ -51,3 +51,12 @@ def test_a_copied_run_reads_back_in_the_folder_it_is_in_not_the_one_it_was_train
     copy.mkdir()
     (copy / RUN_CONFIG).write_bytes((run / RUN_CONFIG).read_bytes())
     assert load_run_config(copy).run_dir == str(copy) and load_run_config(run).run_dir == str(run)
+
+
+def test_scripts_rebuild_only_finished_runs(tmp_path):
+    """A rebuilt Trainer resumes and drops log rows after its checkpoint: a run without its last checkpoint is refused."""
+    from pipeline.rl.sac import rebuild_finished_run
+
+    run = older_run(tmp_path / "running", ["learner=sac", f"run_dir={tmp_path / 'running'}"], [])
+    with pytest.raises(ValueError, match="is no finished run"):
+        rebuild_finished_run(run)

@@ -66,10 +66,10 @@ from pipeline.rl.ppo import EVAL_SEED_OFFSET, envs_and_batch_bytes
 from pipeline.rl.rewards import make_reward_postproc
 from pipeline.rl.sac_loss import LeanSACLoss
 from pipeline.rewards.model import RewardEnsemble
-from pipeline.runs import check_training_run, resume, seed_process, seeded_generator, train_in_run_dir
+from pipeline.runs import check_training_run, finished_run, load_run_config, resume, seed_process, seeded_generator, train_in_run_dir
 from transforms import PinnedAction
 
-__all__ = ["records_state", "make_sac_env", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "preflight", "BUFFER_KEYS", "TRANSITION_BYTES", "memory_bytes", "SafeReplayBuffer", "expert_episodes"]
+__all__ = ["records_state", "make_sac_env", "make_sac_actor", "make_sac_qvalue", "make_sac_loss", "make_sac_trainer", "train_sac", "preflight", "BUFFER_KEYS", "TRANSITION_BYTES", "memory_bytes", "SafeReplayBuffer", "expert_episodes", "rebuild_finished_run"]
 
 #: what the buffer stores: the loss's inputs, the env's reward, and what segments need
 #: (``episode`` and ``step_count``, so a segment never crosses an episode boundary).
@@ -323,6 +323,21 @@ def make_sac_trainer(cfg) -> Trainer:
         episodes = episodes if relabel is None else relabel.transform(episodes)
         store.extend(episodes if n_step is None else n_step.add_targets(episodes), expert_buffer)
     return trainer
+
+
+def rebuild_finished_run(run_dir: Path):
+    """A finished run's config and Trainer as its last checkpoint left them (collector shut down), for scripts that read it.
+
+    A rebuilt Trainer resumes, which drops the log rows after the checkpoint it loads: nothing on a finished run, the
+    newest rows of a running one, so an unfinished run is a one-line ``ValueError``.
+    """
+    if not finished_run(run_dir):
+        raise ValueError(f"{run_dir} is no finished run (a config.yaml and a checkpoint at collector.total_frames)")
+    cfg = load_run_config(run_dir)
+    cfg.progress = False
+    trainer = make_sac_trainer(cfg)
+    trainer.collector.shutdown()
+    return cfg, trainer
 
 
 def train_sac(cfg) -> Trainer:
