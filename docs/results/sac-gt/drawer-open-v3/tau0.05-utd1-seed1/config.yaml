@@ -13,7 +13,7 @@ env:
   gripper_effort: null
 collector:
   frames_per_batch: 200
-  total_frames: 200000
+  total_frames: 500000
   backend: local
   num_collectors: 1
   ray_address: null
