@@ -92,7 +92,7 @@ def expert_pull(seed: int) -> tuple[dict, dict]:
 def policy_pose(run_dir: Path, step: int, episodes: int = 1) -> tuple[dict, dict]:
     """The run's deterministic policy in ``episodes`` evaluation-seed episodes (goals of their own), each after ``step``
     steps or at its first step that has moved the drawer 1 cm if earlier: the pose and pictures of the first episode that
-    pulls (else of the first episode), and in how many of them the drawer moved (``pulls``)."""
+    pulls (else of the first episode), and in how many of them the drawer moved (``pulls`` of ``episodes``)."""
     cfg, trainer = rebuild_finished_run(run_dir)
     actor = trainer.loss_module.actor_network
     pin = None if cfg.env.gripper_effort is None else PinnedAction(GRIPPER_ACTION, cfg.env.gripper_effort)  # as trained
@@ -110,7 +110,8 @@ def policy_pose(run_dir: Path, step: int, episodes: int = 1) -> tuple[dict, dict
         if pictured is None or (row["pulled"] and not pictured[0]["pulled"]):
             pictured = row | {"episode_seed": seed}, render(env)
     row, images = pictured
-    return {"run": str(run_dir), "name": cfg.name, "seed": cfg.seed, "frames": trainer.collected_frames, "pulls": f"{pulls} of {episodes}"} | row, images
+    return {"run": str(run_dir), "name": cfg.name, "seed": cfg.seed, "frames": trainer.collected_frames,
+            "pulls": pulls, "episodes": episodes} | row, images
 
 
 def main() -> None:
