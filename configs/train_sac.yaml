@@ -76,8 +76,8 @@ optim:
                           # (420 vs 503) but closed door-close-v3 no more often (0.65 against 0.62 over 6 seeds; README)
   utd_ratio: 0.5          # updates per collected frame (PEBBLE: 1); updates per batch = utd_ratio * frames_per_batch;
                           # 0.5: door-close-v3 closed by 30k frames in 3 of 6 seeds at ~100 frames/s on one CPU core;
-                          # 1.0 was no better there (2 of 5, twice the CPU; README); on drawer-open-v3 (seed 1, 200k)
-                          # 1.0 pulled in 29 of 100 batches and held none (0.11 over 180k-200k; 0.5: 0.02 over seeds 1-3)
+                          # 1.0 was no better there (2 of 5, twice the CPU; README); on drawer-open-v3 (tau 0.05, 200k)
+                          # 1.0 solved seed 3 (0.98), not seeds 1, 2 (0.36 over seeds 1-3; 0.5: 0.02): the best setting there
   max_grad_norm: null     # clip of the global gradient norm (null: none, as PEBBLE)
 
 reward:
